@@ -1,0 +1,1 @@
+"""Latency/memory and accuracy benchmarks, baselines and the end-to-end demo."""

@@ -1,0 +1,1 @@
+"""SplatLoc exporter: workspace -> one validated .slmap map file."""

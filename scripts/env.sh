@@ -1,0 +1,26 @@
+# Sourced by the README commands: create or refresh .venv, then set the runtime environment.
+# Re-installs only when pyproject.toml changed since the last install.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+VENV="$ROOT/.venv"
+PY="${PYTHON:-python3}"
+if [ ! -x "$VENV/bin/python" ]; then
+    echo "[splatloc] creating virtual environment in .venv"
+    "$PY" -m venv "$VENV"
+fi
+STAMP="$VENV/.splatloc-installed"
+WANT="$(sha256sum "$ROOT/pyproject.toml" | cut -d' ' -f1)"
+if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
+    echo "[splatloc] installing splatloc[train,export,dev] into .venv"
+    "$VENV/bin/python" -m pip install --quiet --upgrade pip
+    # torch first and alone: the exact CPU build, never a CUDA one pulled by a resolver.
+    "$VENV/bin/python" -m pip install --quiet "torch==2.13.0"
+    "$VENV/bin/python" -m pip install --quiet -e "$ROOT[train,export,dev]"
+    echo "$WANT" > "$STAMP"
+fi
+export PATH="$VENV/bin:$PATH"
+# numba's on-disk JIT cache must be writable and survive between runs.
+export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$ROOT/.cache/numba}"
+# torch and numba share libgomp: spinning threads slow both by 5-20x on 2 cores.
+export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"
+export MPLBACKEND="${MPLBACKEND:-Agg}"

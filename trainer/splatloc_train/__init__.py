@@ -1,0 +1,1 @@
+"""SplatLoc mapping: datasets, scene generator, features, fusion, Gaussians, field."""

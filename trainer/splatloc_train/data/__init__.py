@@ -1,0 +1,5 @@
+"""Dataset readers and writers; every reader returns a :class:`Dataset` of Sequences."""
+
+from .sequence import Dataset, Frame, Sequence
+
+__all__ = ["Dataset", "Frame", "Sequence"]

@@ -1,0 +1,1 @@
+"""Offline scene generator (numba ray caster over textured quads)."""
