@@ -186,7 +186,7 @@ class Camera:
         depth = np.asarray(depth)
         if depth.shape != (self.height, self.width):
             raise ValueError(
-                f"{name} must have shape ({self.height}, {self.width}), got {depth.shape}"
+                f"{name} must have shape {(self.height, self.width)}, got {depth.shape}"
             )
         if depth.dtype.kind != "f":
             raise ValueError(f"{name} must be float metres, got dtype {depth.dtype}")

@@ -32,7 +32,7 @@ def _as_pose(T: np.ndarray, name: str = "pose") -> np.ndarray:
 
 
 def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """4x4 rigid transform ``[R t; 0 1]`` from a rotation (..., 3, 3) and translation."""
+    """4x4 rigid transforms ``[R t; 0 1]`` from rotations (..., 3, 3), translations."""
     R = np.asarray(R, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64)
     T = np.zeros((*R.shape[:-2], 4, 4))
@@ -201,7 +201,7 @@ def c2w_to_colmap_image(T_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """``T_wc`` of an OpenCV camera at ``eye`` looking at ``target``; ``up`` is world up.
+    """``T_wc`` of an OpenCV camera at ``eye`` looking at ``target`` (``up``: world up).
 
     The camera's -y axis is aligned as closely as possible with ``up``.
     """
@@ -211,7 +211,7 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
     if nz < 1e-9:
         raise ValueError("look_at: eye and target coincide")
     z /= nz
-    x = np.cross(z, -np.asarray(up, dtype=np.float64))
+    x = np.cross(z, np.asarray(up, dtype=np.float64))
     nx = np.linalg.norm(x)
     if nx < 1e-9:
         raise ValueError("look_at: viewing direction is parallel to up")
