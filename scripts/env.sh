@@ -10,6 +10,9 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 STAMP="$VENV/.splatloc-installed"
 WANT="$(sha256sum "$ROOT/pyproject.toml" | cut -d' ' -f1)"
+# flock: several shells may source this at once; only one installs, the others wait.
+exec 9>"$VENV/.splatloc-lock"
+flock 9
 if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
     echo "[splatloc] installing splatloc[train,export,dev] into .venv"
     "$VENV/bin/python" -m pip install --quiet --upgrade pip
@@ -18,6 +21,7 @@ if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
     "$VENV/bin/python" -m pip install --quiet -e "$ROOT[train,export,dev]"
     echo "$WANT" > "$STAMP"
 fi
+flock -u 9
 export PATH="$VENV/bin:$PATH"
 # numba's on-disk JIT cache must be writable and survive between runs.
 export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$ROOT/.cache/numba}"
