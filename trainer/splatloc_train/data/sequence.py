@@ -75,15 +75,15 @@ class Sequence:
         if not -n <= i < n:
             raise IndexError(f"frame {i} out of range for a sequence of {n} frames")
         i %= n
-        rgb, depth = self.loader(i)
-        if rgb.shape[:2] != (self.camera.height, self.camera.width) or depth.shape != (
-            self.camera.height,
-            self.camera.width,
-        ):
+        rgb, depth = (np.asarray(a) for a in self.loader(i))
+        hw = (self.camera.height, self.camera.width)
+        if rgb.shape != (*hw, 3) or depth.shape != hw:
             raise ValueError(
                 f"frame {self.names[i]}: rgb {rgb.shape} / depth {depth.shape} do not "
                 f"match the camera size {self.camera.width}x{self.camera.height}"
             )
+        if rgb.dtype != np.uint8:
+            raise ValueError(f"frame {self.names[i]}: rgb is {rgb.dtype}, not uint8")
         return Frame(
             self.names[i],
             rgb,
