@@ -1,0 +1,140 @@
+"""Absolute pose from 2D-3D matches: RANSAC PnP, then Levenberg-Marquardt on inliers.
+
+One signature for every backend (as glue-factory does for its robust estimators):
+``estimate_pose(points2d, points3d, camera, options) -> PnPResult``. Backends are
+OpenCV's USAC with MAGSAC++ scoring and OpenCV's classic RANSAC with a P3P minimal
+solver; both finish with the same LM refinement and inlier re-selection.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .geometry import make_pose
+
+Backend = Literal["usac_magsac", "ransac_p3p"]
+
+
+@dataclass(frozen=True)
+class PnPOptions:
+    """RANSAC PnP settings."""
+
+    threshold_px: float = 4.0
+    """Inlier threshold on the reprojection error, in pixels."""
+    iterations: int = 2000
+    """Maximum RANSAC iterations."""
+    confidence: float = 0.9999
+    """RANSAC stopping confidence."""
+    backend: Backend = "usac_magsac"
+    """Minimal-solver loop: OpenCV USAC/MAGSAC++ or classic RANSAC with P3P."""
+    refine: bool = True
+    """Levenberg-Marquardt refinement on the inliers, then inliers re-selected."""
+    seed: int = 0
+    """OpenCV RNG seed, so results are repeatable."""
+
+    def __post_init__(self) -> None:
+        if not self.threshold_px > 0:
+            raise ValueError(f"threshold_px must be > 0, got {self.threshold_px}")
+        if self.iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+        if not 0 < self.confidence < 1:
+            raise ValueError(f"confidence must be in (0, 1), got {self.confidence}")
+        if self.backend not in ("usac_magsac", "ransac_p3p"):
+            raise ValueError(
+                f"backend must be 'usac_magsac' or 'ransac_p3p', got {self.backend!r}"
+            )
+
+
+@dataclass(frozen=True)
+class PnPResult:
+    """Outcome of one pose estimate."""
+
+    success: bool
+    cam_from_world: np.ndarray = field(repr=False)
+    """4x4 world-to-camera; identity when ``success`` is False."""
+    inlier_mask: np.ndarray = field(repr=False)
+    """(N,) bool over the input correspondences."""
+    num_inliers: int = 0
+    reprojection_error_px: float = float("inf")
+    """Mean reprojection error of the inliers."""
+
+
+def reprojection_errors(
+    cam_from_world: np.ndarray,
+    points2d: np.ndarray,
+    points3d: np.ndarray,
+    camera: Camera,
+) -> np.ndarray:
+    """Pixel distance of each projected 3D point to its 2D point (inf behind camera)."""
+    T = np.asarray(cam_from_world, dtype=np.float64)
+    pc = np.asarray(points3d, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+    uv, z = camera.project(pc)
+    err = np.linalg.norm(uv - points2d, axis=1)
+    return np.where(z > 0, err, np.inf)
+
+
+def _failure(n: int) -> PnPResult:
+    return PnPResult(False, np.eye(4), np.zeros(n, bool))
+
+
+def estimate_pose(
+    points2d: np.ndarray,
+    points3d: np.ndarray,
+    camera: Camera,
+    options: PnPOptions | None = None,
+) -> PnPResult:
+    """RANSAC PnP on (N, 2) pixels and (N, 3) world points; needs N >= 4."""
+    opt = options or PnPOptions()
+    p2 = np.ascontiguousarray(points2d, dtype=np.float64)
+    p3 = np.ascontiguousarray(points3d, dtype=np.float64)
+    if p2.ndim != 2 or p2.shape[1] != 2 or p3.shape != (len(p2), 3):
+        raise ValueError(
+            f"points2d must be (N, 2) and points3d (N, 3), got {p2.shape}, {p3.shape}"
+        )
+    if not (np.all(np.isfinite(p2)) and np.all(np.isfinite(p3))):
+        raise ValueError("correspondences contain NaN or Inf")
+    n = len(p2)
+    if n < 4:
+        return _failure(n)
+    K = camera.K
+    cv2.setRNGSeed(opt.seed)
+    flags = cv2.USAC_MAGSAC if opt.backend == "usac_magsac" else cv2.SOLVEPNP_P3P
+    try:
+        ok, rvec, tvec, inl = cv2.solvePnPRansac(
+            p3,
+            p2,
+            K,
+            None,
+            iterationsCount=opt.iterations,
+            reprojectionError=opt.threshold_px,
+            confidence=opt.confidence,
+            flags=flags,
+        )
+    except cv2.error:
+        # degenerate samples (e.g. all points collinear) make OpenCV throw
+        return _failure(n)
+    if not ok or inl is None or len(inl) < 4:
+        return _failure(n)
+    mask = np.zeros(n, bool)
+    mask[inl.ravel()] = True
+    if opt.refine:
+        for _ in range(2):  # refine, re-select inliers with the better pose, refine
+            rvec, tvec = cv2.solvePnPRefineLM(p3[mask], p2[mask], K, None, rvec, tvec)
+            R, _ = cv2.Rodrigues(rvec)
+            T = make_pose(R, tvec.ravel())
+            new = reprojection_errors(T, p2, p3, camera) < opt.threshold_px
+            if new.sum() < 4:
+                break
+            mask = new
+    R, _ = cv2.Rodrigues(rvec)
+    T = make_pose(R, tvec.ravel())
+    err = reprojection_errors(T, p2, p3, camera)
+    mask &= err < opt.threshold_px
+    if mask.sum() < 4:
+        return _failure(n)
+    return PnPResult(True, T, mask, int(mask.sum()), float(err[mask].mean()))

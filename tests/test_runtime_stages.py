@@ -1,0 +1,139 @@
+"""Runtime stages against references: culling vs brute force, matching vs a loop,
+PnP on synthetic correspondences with outliers."""
+
+import numpy as np
+import pytest
+
+from splatloc_rt.camera import Camera
+from splatloc_rt.cull import in_frustum, limit, visible_from_keyframes
+from splatloc_rt.geometry import invert_pose, look_at, pose_error
+from splatloc_rt.match import match_mutual
+from splatloc_rt.pnp import PnPOptions, estimate_pose, reprojection_errors
+
+CAM = Camera(320, 320, 319.5, 239.5, 640, 480)
+
+
+def unit(x):
+    return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+
+def test_frustum_matches_brute_force_loop():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-4, 4, size=(3000, 3))
+    T_cw = invert_pose(look_at([0, 0, 0], [1, 0.3, 0.2], up=[0, 0, 1]))
+    got = in_frustum(pts, T_cw, CAM, margin_px=10, near=0.1, far=5)
+    want = []
+    for p in pts:
+        x, y, z = T_cw[:3, :3] @ p + T_cw[:3, 3]
+        if not 0.1 < z < 5:
+            want.append(False)
+            continue
+        u, v = 320 * x / z + 319.5, 320 * y / z + 239.5
+        want.append(-10.5 <= u <= 649.5 and -10.5 <= v <= 489.5)
+    assert got.tolist() == want and 0 < got.sum() < len(pts)
+
+
+def test_keyframe_union_and_limit():
+    offsets = np.array([0, 3, 5, 5, 8], np.uint32)
+    indices = np.array([4, 1, 7, 7, 2, 0, 1, 9], np.uint32)
+    ids, counts = visible_from_keyframes(offsets, indices, np.array([0, 1, 2]))
+    assert ids.tolist() == [1, 2, 4, 7] and counts.tolist() == [1, 1, 1, 2]
+    assert visible_from_keyframes(offsets, indices, np.array([], int))[0].size == 0
+    with pytest.raises(ValueError, match="keyframe ids"):
+        visible_from_keyframes(offsets, indices, np.array([4]))
+    kept = limit(np.array([1, 2, 4, 7]), np.array([0.5, 0.9, 0.1, 0.9]), 2)
+    assert kept.tolist() == [2, 7]
+
+
+def reference_matches(q, lm, ratio, min_sim):
+    out = []
+    sim = q @ lm.T
+    for i in range(len(q)):
+        order = np.argsort(-sim[i], kind="stable")
+        j = order[0]
+        if np.argmax(sim[:, j]) != i or sim[i, j] < min_sim:
+            continue
+        d1 = np.sqrt(max(2 - 2 * sim[i, j], 0))
+        d2 = np.sqrt(max(2 - 2 * sim[i, order[1]], 0))
+        if d1 < ratio * d2:
+            out.append((i, j))
+    return out
+
+
+def test_matching_equals_reference():
+    rng = np.random.default_rng(1)
+    lm = unit(rng.normal(size=(400, 64))).astype(np.float32)
+    truth = rng.choice(400, 150, replace=False)
+    noisy = lm[truth] + 0.15 * rng.normal(size=(150, 64))
+    q = unit(np.r_[noisy, rng.normal(size=(50, 64))]).astype(np.float32)
+    qi, li, sim = match_mutual(q, lm, ratio=0.9, min_similarity=0.3)
+    pairs = list(zip(qi.tolist(), li.tolist(), strict=True))
+    assert pairs == reference_matches(q, lm, 0.9, 0.3)
+    assert np.allclose(sim, np.sum(q[qi] * lm[li], 1), atol=1e-6)
+    correct = np.mean(li[qi < 150] == truth[qi[qi < 150]])
+    assert correct > 0.95 and (qi >= 150).sum() < 5
+
+
+def test_matching_degenerate_inputs():
+    e = np.zeros((0, 8), np.float32)
+    assert match_mutual(e, unit(np.ones((3, 8))))[0].size == 0
+    one = unit(np.ones((1, 8), np.float32))
+    assert match_mutual(one, one)[0].tolist() == [0]  # a single landmark: no ratio
+    with pytest.raises(ValueError, match="one D"):
+        match_mutual(np.zeros((2, 8)), np.zeros((2, 7)))
+
+
+def synthetic_scene(n=300, outliers=0.5, noise_px=0.5, seed=2):
+    rng = np.random.default_rng(seed)
+    T_wc = look_at([0.3, -0.2, 1.4], [3, 0.5, 1.0], up=[0, 0, 1])
+    T_cw = invert_pose(T_wc)
+    uv = rng.uniform([0, 0], [639, 479], size=(n, 2))
+    z = rng.uniform(1, 6, size=n)
+    pc = CAM.backproject(uv, z)
+    pw = pc @ T_wc[:3, :3].T + T_wc[:3, 3]
+    obs = uv + rng.normal(0, noise_px, size=uv.shape)
+    bad = rng.random(n) < outliers
+    obs[bad] = rng.uniform([0, 0], [639, 479], size=(bad.sum(), 2))
+    return obs, pw, T_cw, ~bad
+
+
+@pytest.mark.parametrize("backend", ["usac_magsac", "ransac_p3p"])
+def test_pnp_recovers_pose_with_half_outliers(backend):
+    p2, p3, T_cw, good = synthetic_scene()
+    res = estimate_pose(p2, p3, CAM, PnPOptions(backend=backend, threshold_px=3))
+    assert res.success
+    dt, dr = pose_error(res.cam_from_world, T_cw)
+    assert dt < 0.01 and dr < 0.1
+    # inliers are the true correspondences (a random outlier may land within 3 px)
+    assert res.inlier_mask[good].mean() > 0.97
+    assert res.inlier_mask[~good].mean() < 0.03
+    err = reprojection_errors(res.cam_from_world, p2, p3, CAM)[res.inlier_mask]
+    assert res.reprojection_error_px == pytest.approx(err.mean())
+
+
+def test_pnp_exact_data_is_exact_and_refinement_helps():
+    p2, p3, T_cw, _ = synthetic_scene(outliers=0.0, noise_px=0.0)
+    res = estimate_pose(p2, p3, CAM)
+    dt, dr = pose_error(res.cam_from_world, T_cw)
+    assert dt < 1e-6 and dr < 1e-5 and res.num_inliers == len(p2)
+    p2, p3, T_cw, _ = synthetic_scene(outliers=0.3, noise_px=1.0, seed=5)
+    raw = estimate_pose(p2, p3, CAM, PnPOptions(refine=False))
+    ref = estimate_pose(p2, p3, CAM, PnPOptions(refine=True))
+    assert (
+        pose_error(ref.cam_from_world, T_cw)[0]
+        <= pose_error(raw.cam_from_world, T_cw)[0] * 1.05
+    )
+
+
+def test_pnp_fails_cleanly_on_garbage():
+    rng = np.random.default_rng(3)
+    res = estimate_pose(np.zeros((3, 2)), np.zeros((3, 3)), CAM)
+    assert not res.success and res.num_inliers == 0
+    p2 = rng.uniform(0, 480, size=(40, 2))
+    p3 = rng.uniform(-1, 1, size=(40, 3)) + [0, 0, 3]
+    res = estimate_pose(p2, p3, CAM, PnPOptions(threshold_px=1.0))
+    assert not res.success or res.num_inliers < 10
+    with pytest.raises(ValueError, match="NaN"):
+        estimate_pose(np.full((5, 2), np.nan), np.zeros((5, 3)), CAM)
+    with pytest.raises(ValueError, match="backend"):
+        PnPOptions(backend="magic")
