@@ -1,0 +1,63 @@
+"""Workspace: versioned, atomic, resumable."""
+
+import json
+
+import numpy as np
+import pytest
+
+from splatloc_train.workspace import Workspace, WorkspaceError, atomic_path
+
+
+def test_round_trip_and_stage_records(tmp_path):
+    ws = Workspace.create(tmp_path / "ws", {"dataset": "x"})
+    a = np.arange(12, dtype=np.float32).reshape(3, 4)
+    f = ws.save_arrays("keypoints", xyz=a, score=a[:, 0])
+    cfg = {"threshold": 0.2, "subsample": 64}
+    assert not ws.stage_done("keypoints", cfg)
+    ws.mark_done("keypoints", cfg, [f], count=3)
+    again = Workspace.open(tmp_path / "ws")
+    assert again.stage_done("keypoints", {"subsample": 64, "threshold": 0.2})
+    assert not again.stage_done("keypoints", {"subsample": 32, "threshold": 0.2})
+    assert again.stage_record("keypoints")["count"] == 3
+    assert np.array_equal(again.load_arrays("keypoints")["xyz"], a)
+    # a deleted output file makes the stage not done
+    (tmp_path / "ws" / f).unlink()
+    assert not again.stage_done("keypoints", cfg)
+    # re-creating keeps finished stages
+    assert "keypoints" in Workspace.create(tmp_path / "ws")._meta["stages"]
+
+
+def test_refuses_other_versions_and_non_workspaces(tmp_path):
+    ws = Workspace.create(tmp_path / "ws")
+    meta = json.loads((ws.root / "workspace.json").read_text())
+    meta["version"] = 99
+    (ws.root / "workspace.json").write_text(json.dumps(meta))
+    with pytest.raises(WorkspaceError, match="version 99.*re-run"):
+        Workspace.open(ws.root)
+    with pytest.raises(WorkspaceError, match="not a workspace"):
+        Workspace.open(tmp_path / "nothing")
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "precious.txt").write_text("keep me")
+    with pytest.raises(WorkspaceError, match="not empty"):
+        Workspace.create(tmp_path / "full")
+    assert (tmp_path / "full" / "precious.txt").read_text() == "keep me"
+
+
+def test_partial_workspace_names_the_missing_stage(tmp_path):
+    ws = Workspace.create(tmp_path / "ws")
+    with pytest.raises(WorkspaceError, match="no finished stage 'field'"):
+        ws.stage_record("field")
+    with pytest.raises(WorkspaceError, match="lacks landmarks.npz"):
+        ws.load_arrays("landmarks")
+    with pytest.raises(WorkspaceError, match="files not written"):
+        ws.mark_done("field", {}, ["field.pt"])
+
+
+def test_atomic_write_keeps_old_file_on_failure(tmp_path):
+    target = tmp_path / "f.bin"
+    target.write_bytes(b"old")
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+        tmp.write_bytes(b"half")
+        raise RuntimeError("interrupted")
+    assert target.read_bytes() == b"old"
+    assert [p.name for p in tmp_path.iterdir()] == ["f.bin"]
