@@ -80,6 +80,25 @@ def indexed_files(
     return found
 
 
+def paired_index(
+    rgb: dict[int, Path], depth: dict[int, Path], n_poses: int, where: Path, traj: Path
+) -> list[int]:
+    """Sorted frame numbers present as both colour and depth, one pose per frame."""
+    index = sorted(rgb)
+    if sorted(depth) != index:
+        odd = sorted(set(rgb) ^ set(depth))[:5]
+        raise DatasetFormatError(
+            f"{where}: colour and depth files have different frame numbers "
+            f"(e.g. {odd}); every frame needs both"
+        )
+    if n_poses != len(index):
+        raise DatasetFormatError(
+            f"{traj} has {n_poses} poses but there are {len(index)} frames; "
+            "one line per frame is required"
+        )
+    return index
+
+
 # ------------------------------------------------------------------------ poses
 
 

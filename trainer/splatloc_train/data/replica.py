@@ -32,6 +32,7 @@ from .fileio import (
     indexed_files,
     matrix_line,
     meta_json,
+    paired_index,
     read_meta,
     read_trajectory,
     single_camera,
@@ -78,18 +79,7 @@ def _read_sequence(folder: Path, camera: Camera, scale: float) -> Sequence:
     rgb = indexed_files(folder / "rgb", "rgb_", ".png", layout)
     depth = indexed_files(folder / "depth", "depth_", ".png", layout)
     T_wc = read_trajectory(folder / TRAJECTORY, layout)
-    index = sorted(rgb)
-    if sorted(depth) != index:
-        odd = sorted(set(rgb) ^ set(depth))[:5]
-        raise DatasetFormatError(
-            f"{folder}: rgb/ and depth/ hold different frame numbers (e.g. {odd}); "
-            "every rgb_<i>.png needs a depth_<i>.png"
-        )
-    if len(T_wc) != len(index):
-        raise DatasetFormatError(
-            f"{folder / TRAJECTORY} has {len(T_wc)} poses but there are "
-            f"{len(index)} frames; one line per frame is required"
-        )
+    index = paired_index(rgb, depth, len(T_wc), folder, folder / TRAJECTORY)
     loader = RGBDFiles(
         tuple(rgb[i] for i in index), tuple(depth[i] for i in index), scale
     )
