@@ -107,3 +107,9 @@ def test_open_dataset_parent_with_several_scenes_and_interrupted_writes(tmp_path
     (tmp_path / "c.partial" / "Sequence_1").mkdir(parents=True)
     with pytest.raises(data.DatasetFormatError, match="write was interrupted"):
         data.open_dataset(tmp_path / "c")
+
+
+def test_scannet_style_export_with_split_files_is_not_taken_for_7scenes(tmp_path):
+    root = data.write_scannet(tmp_path / "exported", synthetic_sequence(SMALL, 2))
+    (root / "TrainSplit.txt").write_text("sequence1\n")  # PNeRFLoc's exports have it
+    assert data.open_dataset(root).format == "scannet"

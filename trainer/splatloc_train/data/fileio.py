@@ -162,6 +162,13 @@ def matrix_rows(T: np.ndarray, invalid: str = "nan") -> str:
     return "\n".join(" ".join(repr(float(x)) for x in row) for row in T) + "\n"
 
 
+def intrinsics4(camera: Camera) -> np.ndarray:
+    """The 4x4 intrinsic matrix 12-Scenes and ScanNet store (K padded with I)."""
+    K4 = np.eye(4)
+    K4[:3, :3] = camera.K
+    return K4
+
+
 # ------------------------------------------------------------------- images, depth
 
 
@@ -332,7 +339,9 @@ def single_camera(splits: Mapping[str, Sequence], fmt: str) -> Camera:
     return cameras.pop()
 
 
-def check_splits(splits: Mapping[str, Sequence], allowed: tuple[str, ...], fmt: str):
+def check_splits(
+    splits: Mapping[str, Sequence], allowed: tuple[str, ...], fmt: str
+) -> None:
     """Error unless every split name is one the format can store."""
     bad = sorted(set(splits) - set(allowed))
     if bad:

@@ -27,6 +27,7 @@ from .fileio import (
     existing_dir,
     frames,
     indexed_files,
+    intrinsics4,
     matrix_rows,
     read_depth_raw,
     read_matrix_file,
@@ -75,7 +76,6 @@ def write_scannet(
     Invalid poses are written as ``-inf`` like SensReader; extrinsics are identity.
     """
     camera = sequence.camera
-    K4 = np.eye(4)
     with staged_dir(root, looks_like, "ScanNet") as tmp:
         for f in FOLDERS:
             (tmp / f).mkdir()
@@ -84,8 +84,9 @@ def write_scannet(
             write_image(tmp / "depth" / f"{i}.png", depth_to_uint16(f.depth, 1000.0))
             (tmp / "pose" / f"{i}.txt").write_text(matrix_rows(f.T_wc, "-inf"))
         for name, cam in (("color", camera.scaled(*COLOR_SIZE)), ("depth", camera)):
-            K4[:3, :3] = cam.K
-            (tmp / "intrinsic" / f"intrinsic_{name}.txt").write_text(matrix_rows(K4))
+            (tmp / "intrinsic" / f"intrinsic_{name}.txt").write_text(
+                matrix_rows(intrinsics4(cam))
+            )
             (tmp / "intrinsic" / f"extrinsic_{name}.txt").write_text(
                 matrix_rows(np.eye(4))
             )

@@ -35,6 +35,7 @@ from .fileio import (
     depth_to_uint16,
     existing_dir,
     frames,
+    intrinsics4,
     matrix_rows,
     parse_matrix,
     read_matrix_file,
@@ -49,6 +50,7 @@ from .sequence import Dataset, Sequence
 COLOR_SIZE = (1296, 968)
 """(width, height) of the iPad colour images the writer produces."""
 EXPECTS = "info.txt, split.txt and data/frame-%06d.{color.jpg,depth.png,pose.txt}"
+LAYOUT = f"a 12-Scenes scene holds {EXPECTS}"
 _SPLIT_LINE = re.compile(
     r"sequence(\d+)\s*\[frames=(\d+)\]\s*\[start=(\d+)\s*;\s*end=(\d+)\]"
 )
@@ -65,9 +67,7 @@ def looks_like(path: Path) -> bool:
 def parse_info(path: Path) -> dict[str, str]:
     """``info.txt`` as a dict of stripped ``key = value`` strings."""
     info = {}
-    for n, line in enumerate(
-        require_file(path, f"12-Scenes needs {EXPECTS}").read_text().splitlines(), 1
-    ):
+    for n, line in enumerate(require_file(path, LAYOUT).read_text().splitlines(), 1):
         if not line.strip():
             continue
         key, sep, value = line.partition("=")
@@ -97,7 +97,7 @@ def _depth_camera(info: dict[str, str], path: Path) -> tuple[Camera, float]:
 def parse_split(path: Path) -> list[range]:
     """Frame ranges of ``split.txt`` lines, the test sequence first."""
     ranges = []
-    text = require_file(path, f"12-Scenes needs {EXPECTS}").read_text()
+    text = require_file(path, LAYOUT).read_text()
     for n, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
@@ -127,13 +127,13 @@ def read_scenes12(root: Path | str) -> Dataset:
         stems = [data / f"frame-{i:06d}" for i in index]
         T_wc = np.stack(
             [
-                read_matrix_file(require_file(s.with_suffix(".pose.txt"), EXPECTS))
+                read_matrix_file(require_file(s.with_suffix(".pose.txt"), LAYOUT))
                 for s in stems
             ]
         )
         loader = RGBDFiles(
-            tuple(s.with_suffix(".color.jpg") for s in stems),
-            tuple(s.with_suffix(".depth.png") for s in stems),
+            tuple(require_file(s.with_suffix(".color.jpg"), LAYOUT) for s in stems),
+            tuple(require_file(s.with_suffix(".depth.png"), LAYOUT) for s in stems),
             shift,
             size=camera.size,
         )
@@ -165,7 +165,6 @@ def write_scenes12(
         )
     camera = single_camera(splits, "12-Scenes")
     color = camera.scaled(*COLOR_SIZE)
-    K4 = np.eye(4)
     identity = "1 0 0 -0 0 1 0 -0 0 0 1 -0 0 0 0 1 "
     counts = {s: len(splits[s]) for s in ("test", "train")}
     with staged_dir(root, looks_like, "12-Scenes") as tmp:
@@ -189,9 +188,6 @@ def write_scenes12(
                 f"sequence{n} [frames={counts[split]}]  [start={start} ; end={end}]\n"
             )
             start = end + 1
-        K4[:3, :3] = color.K
-        color_k = _numbers(K4.ravel())
-        K4[:3, :3] = camera.K
         info = {
             "m_versionNumber": "2 ",
             "m_sensorName": "StructureSensor ",
@@ -200,9 +196,9 @@ def write_scenes12(
             "m_depthWidth": f"{camera.width} ",
             "m_depthHeight": f"{camera.height} ",
             "m_depthShift": "1000 ",
-            "m_calibrationColorIntrinsic": color_k,
+            "m_calibrationColorIntrinsic": _numbers(intrinsics4(color).ravel()),
             "m_calibrationColorExtrinsic": identity,
-            "m_calibrationDepthIntrinsic": _numbers(K4.ravel()),
+            "m_calibrationDepthIntrinsic": _numbers(intrinsics4(camera).ravel()),
             "m_calibrationDepthExtrinsic": identity,
             "m_frames.size": f"{start} ",
         }

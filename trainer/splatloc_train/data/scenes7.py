@@ -52,6 +52,8 @@ DEFAULT_CAMERA = Camera(585.0, 585.0, 320.0, 240.0, 640, 480)
 DEPTH_SCALE = 1000.0
 INVALID_DEPTH = 65535
 SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
+WRITTEN_AS = {"train": 1, "test": 2}
+"""Sequence number the writer gives each split (seq-01, seq-02)."""
 EXPECTS = (
     "TrainSplit.txt and/or TestSplit.txt naming sequences, and seq-XX/ folders with "
     "frame-%06d.{color.png,depth.png,pose.txt}"
@@ -60,8 +62,14 @@ _SEQUENCE = re.compile(r"sequence(\d+)", re.IGNORECASE)
 
 
 def looks_like(path: Path) -> bool:
-    """True when ``path`` is a 7-Scenes scene folder."""
-    return any((path / f).is_file() for f in SPLIT_FILES.values())
+    """True when ``path`` is a 7-Scenes scene folder.
+
+    A split file alone is not enough: ScanNet-style exports of other datasets
+    (PNeRFLoc's) carry TrainSplit.txt too, but no ``seq-XX/`` folders.
+    """
+    return any((path / f).is_file() for f in SPLIT_FILES.values()) and any(
+        p.is_dir() for p in path.glob("seq-*")
+    )
 
 
 def _sequence_folders(path: Path) -> list[str]:
@@ -114,7 +122,8 @@ def write_scenes7(
     check_splits(splits, tuple(SPLIT_FILES), "7-Scenes")
     camera = single_camera(splits, "7-Scenes")
     with staged_dir(root, looks_like, "7-Scenes") as tmp:
-        for n, (split, seq) in enumerate(splits.items(), 1):
+        for split, seq in splits.items():
+            n = WRITTEN_AS[split]
             folder = tmp / f"seq-{n:02d}"
             folder.mkdir()
             for i, f in frames(seq, progress, f"7-scenes {split}"):
