@@ -1,0 +1,128 @@
+"""Export the feature extractor to one self-contained ONNX graph for the device.
+
+Image in, keypoints out: the graph contains ALIKED, NMS, border removal, threshold,
+top-K, sub-pixel refinement and descriptor sampling (the exact torch code of
+:class:`splatloc_train.features.extractor.AlikedExtractor`), so the device never holds
+a dense map (a 128-d float map of a 640x480 image is 157 MB). One graph per image size:
+the size is fixed, which lets the exporter fold every shape computation.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import warnings
+
+import numpy as np
+
+from splatloc_rt.extract import INPUT_NAME, OUTPUT_NAMES
+
+OPSET = 18
+"""ONNX opset of the graph (GridSample-based deformable conv needs no newer op)."""
+LICENSE_NOTICE = (
+    "ALIKED weights: BSD-3-Clause, Copyright (c) 2022, Zhao Xiaoming; "
+    "see LICENSES/ALIKED-BSD-3.txt"
+)
+"""Carried in every exported graph, as the weights' licence requires."""
+
+
+def export_extractor(
+    name: str = "aliked-n16",
+    *,
+    width: int = 640,
+    height: int = 480,
+    max_keypoints: int = 1024,
+    score_threshold: float = 0.0,
+    nms_radius: int = 2,
+    path: str | os.PathLike | None = None,
+) -> bytes:
+    """Serialised ONNX extractor graph for ``width`` x ``height`` uint8 RGB images.
+
+    Args:
+        name: ``"aliked-n16"`` (128-d) or ``"aliked-t16"`` (64-d).
+        width, height: the fixed input size in pixels.
+        max_keypoints, score_threshold, nms_radius: see
+            :class:`splatloc_train.features.keypoints.KeypointConfig`.
+        path: if given, the bytes are also written there (atomically).
+
+    Returns:
+        The model bytes: input ``image`` uint8 [height, width, 3] RGB; outputs
+        ``keypoints`` float32 [N, 2], ``scores`` [N], ``descriptors`` [N, D] with
+        N <= max_keypoints. The contract is repeated in ``metadata_props``.
+    """
+    import onnx
+    import torch
+
+    from splatloc_train.features.extractor import AlikedExtractor
+    from splatloc_train.features.keypoints import KeypointConfig
+    from splatloc_train.features.weights import WEIGHTS_SHA256, atomic_write_bytes
+
+    for arg, v in (("width", width), ("height", height)):
+        if int(v) != v or v < 2 * nms_radius + 1:
+            raise ValueError(
+                f"{arg} must be an integer >= {2 * nms_radius + 1}, got {v!r}"
+            )
+    config = KeypointConfig(
+        max_keypoints=max_keypoints,
+        score_threshold=score_threshold,
+        nms_radius=nms_radius,
+    )
+    module = AlikedExtractor.pretrained(name, config)
+    example = torch.from_numpy(_example_image(int(height), int(width)))
+    # The exporter warns about every torchvision op it cannot find; none is used.
+    quiet = logging.getLogger("torch.onnx")
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            program = torch.onnx.export(
+                module,
+                (example,),
+                dynamo=True,
+                opset_version=OPSET,
+                external_data=False,
+                input_names=[INPUT_NAME],
+                output_names=list(OUTPUT_NAMES),
+                verbose=False,
+            )
+    finally:
+        quiet.setLevel(level)
+    model = program.model_proto
+    metadata = {
+        "model": name,
+        "weights_sha256": WEIGHTS_SHA256[name],
+        "width": str(int(width)),
+        "height": str(int(height)),
+        "input": f"{INPUT_NAME}: uint8 [{height}, {width}, 3], RGB, HWC, 0-255",
+        "outputs": (
+            "keypoints float32 [N, 2] (x, y pixels, pixel centres at integer "
+            "coordinates); scores float32 [N]; descriptors float32 [N, D] unit norm; "
+            "ordered by decreasing peak score, N <= max_keypoints"
+        ),
+        "descriptor_dim": str(module.dim),
+        "keypoint_config": json.dumps(
+            {
+                "max_keypoints": config.max_keypoints,
+                "score_threshold": config.score_threshold,
+                "nms_radius": config.nms_radius,
+                "temperature": config.temperature,
+            }
+        ),
+        "license": LICENSE_NOTICE,
+    }
+    del model.metadata_props[:]
+    for key, value in metadata.items():
+        model.metadata_props.add(key=key, value=value)
+    onnx.checker.check_model(model)
+    data = model.SerializeToString()
+    if path is not None:
+        atomic_write_bytes(path, data)
+    return data
+
+
+def _example_image(height: int, width: int) -> np.ndarray:
+    """A textured example input, so tracing sees non-degenerate maxima."""
+    rng = np.random.default_rng(0)
+    return rng.integers(0, 256, size=(height, width, 3), dtype=np.uint8)

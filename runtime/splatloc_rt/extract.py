@@ -1,0 +1,146 @@
+"""On-device feature extraction: one ONNX graph, image -> keypoints and descriptors.
+
+The graph (written by ``splatloc_export.onnx_extractor``) holds the whole extractor,
+detection, NMS and top-K included, so the device never sees a dense map. Its input
+contract (fixed size, uint8 HxWx3 RGB) is stored in the model's metadata and checked
+here before every run. Never imports torch.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+INPUT_NAME = "image"
+"""Name of the graph input: uint8 [H, W, 3] RGB."""
+OUTPUT_NAMES = ("keypoints", "scores", "descriptors")
+"""Graph outputs: float32 [N, 2] (x, y pixels, centres at integers), [N], [N, D]."""
+REQUIRED_METADATA = ("model", "weights_sha256", "height", "width", "descriptor_dim")
+"""metadata_props every extractor graph carries (the exporter writes more)."""
+
+
+@dataclass(frozen=True)
+class Features:
+    """Keypoints of one image, ordered by decreasing score of their integer peak
+    (``scores`` are read at the refined point, so they are only nearly sorted)."""
+
+    keypoints: np.ndarray
+    """float32 [N, 2], (x, y) pixels, pixel centres at integer coordinates."""
+    scores: np.ndarray
+    """float32 [N], detection score in (0, 1) at the keypoint."""
+    descriptors: np.ndarray
+    """float32 [N, D], unit L2 norm."""
+
+    def __len__(self) -> int:
+        return len(self.keypoints)
+
+
+def check_rgb(
+    image: np.ndarray, name: str = "image", size: tuple[int, int] | None = None
+) -> np.ndarray:
+    """Validate a uint8 HxWx3 RGB image, of ``size`` (width, height) if given."""
+    if not isinstance(image, np.ndarray):
+        raise ValueError(f"{name} must be a numpy array, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ValueError(
+            f"{name} must be uint8 RGB, got dtype {image.dtype}; convert with "
+            "(img * 255).clip(0, 255).astype(np.uint8) for float images in [0, 1]"
+        )
+    if image.ndim == 2:
+        raise ValueError(
+            f"{name} is grayscale {image.shape}; the extractor needs HxWx3 RGB: "
+            "use cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)"
+        )
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(
+            f"{name} must be HxWx3 RGB, got shape {image.shape}"
+            + ("; drop the alpha channel with img[..., :3]" if image.ndim == 3 else "")
+        )
+    if size is not None and (image.shape[1], image.shape[0]) != tuple(size):
+        raise ValueError(
+            f"{name} is {image.shape[1]}x{image.shape[0]} but the extractor graph "
+            f"takes {size[0]}x{size[1]}; resize the image (and scale the camera) or "
+            "export a graph for this size"
+        )
+    return image
+
+
+class Extractor:
+    """onnxruntime session around one extractor graph.
+
+    Build it with :meth:`from_bytes` or :meth:`from_path`; call it with an image.
+    """
+
+    def __init__(self, session, metadata: dict[str, str]) -> None:
+        missing = [k for k in REQUIRED_METADATA if k not in metadata]
+        names = tuple(o.name for o in session.get_outputs())
+        if missing or names != OUTPUT_NAMES:
+            raise ValueError(
+                f"not a SplatLoc extractor graph (missing metadata {missing}, outputs "
+                f"{names}); export one with splatloc_export.onnx_extractor"
+            )
+        self.session = session
+        self.metadata = dict(metadata)
+        self.model = metadata["model"]
+        """Network name, e.g. ``aliked-n16``."""
+        self.width = int(metadata["width"])
+        self.height = int(metadata["height"])
+        self.dim = int(metadata["descriptor_dim"])
+
+    @classmethod
+    def from_bytes(
+        cls,
+        onnx_bytes: bytes,
+        threads: int = 2,
+        providers: tuple[str, ...] = ("CPUExecutionProvider",),
+    ) -> Extractor:
+        """Session on a serialised graph, with ``threads`` intra-op threads, no
+        spinning (idle threads would steal the shared cores) and explicit providers.
+        """
+        import onnxruntime as ort
+
+        if not isinstance(onnx_bytes, (bytes, bytearray, memoryview)):
+            raise ValueError(
+                f"onnx_bytes must be bytes, got {type(onnx_bytes).__name__}; "
+                "use Extractor.from_path for a file"
+            )
+        if int(threads) != threads or threads < 1:
+            raise ValueError(f"threads must be a positive integer, got {threads!r}")
+        providers = tuple(providers)
+        unknown = [p for p in providers if p not in ort.get_available_providers()]
+        if not providers or unknown:
+            raise ValueError(
+                f"providers must be a non-empty subset of "
+                f"{ort.get_available_providers()}, got {list(providers)}"
+            )
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = int(threads)
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
+        opts.log_severity_level = 3
+        try:
+            session = ort.InferenceSession(
+                bytes(onnx_bytes), sess_options=opts, providers=list(providers)
+            )
+        except Exception as e:  # ORT raises several private exception types
+            raise ValueError(f"onnx_bytes is not a loadable ONNX model: {e}") from e
+        meta = session.get_modelmeta().custom_metadata_map
+        return cls(session, meta)
+
+    @classmethod
+    def from_path(cls, path: str | os.PathLike, **kwargs) -> Extractor:
+        """:meth:`from_bytes` on a file."""
+        return cls.from_bytes(Path(path).read_bytes(), **kwargs)
+
+    def __call__(self, image: np.ndarray) -> Features:
+        """Features of a uint8 HxWx3 RGB image of the graph's size."""
+        check_rgb(image, size=(self.width, self.height))
+        kpts, scores, desc = self.session.run(
+            list(OUTPUT_NAMES), {INPUT_NAME: np.ascontiguousarray(image)}
+        )
+        return Features(kpts, scores, desc)

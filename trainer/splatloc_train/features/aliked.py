@@ -1,0 +1,205 @@
+"""ALIKED (Zhao et al., 2023) dense network, in plain torch.
+
+Only the dense part is implemented: the L2-normalised full-resolution descriptor map
+and the sigmoid score map. The SDDH sparse head is not used: its descriptors live in a
+different space from the dense map that the 3D field distils (0 correct matches between
+the two, ``research/features.md``), so keypoint descriptors are sampled from the dense
+map (:mod:`.keypoints`). The deformable convolution is written with ``grid_sample``,
+so neither torchvision nor an ONNX ``DeformConv`` op is needed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .weights import load_state_dict
+
+PAD_MULTIPLE = 32
+"""Input sides are padded (replicate, split evenly) to a multiple of this: the encoder
+downsamples by 32."""
+
+UNUSED_PREFIXES = ("desc_head.",)
+"""State-dict entries of the unused SDDH head; every other entry must load."""
+
+
+@dataclass(frozen=True)
+class AlikedWidths:
+    """Channel widths of one ALIKED variant."""
+
+    c1: int
+    """Full-resolution block width."""
+    c2: int
+    """1/2-resolution block width."""
+    c3: int
+    """1/8-resolution (deformable) block width."""
+    c4: int
+    """1/32-resolution (deformable) block width."""
+    dim: int
+    """Descriptor dimension; each of the 4 scales contributes dim/4 channels."""
+
+
+VARIANTS = {
+    "aliked-t16": AlikedWidths(8, 16, 32, 64, 64),
+    "aliked-n16": AlikedWidths(16, 32, 64, 128, 128),
+}
+"""Supported variants, keyed like :data:`.weights.WEIGHTS_SHA256`."""
+
+
+class DeformConv3x3(nn.Module):
+    """3x3 deformable convolution (stride 1, padding 1, no modulation mask).
+
+    Same maths as ``torchvision.ops.deform_conv2d`` with the offsets predicted by
+    ``offset_conv``: tap ``k`` reads the input bilinearly (zeros outside) at
+    ``(y + i - 1 + dy_k, x + j - 1 + dx_k)``; offsets are clamped to a quarter of the
+    larger map side, as in ALIKED. All nine taps are sampled with one ``grid_sample``
+    and summed with a 1x1 convolution of the reshaped weight.
+    """
+
+    def __init__(self, c_in: int, c_out: int) -> None:
+        super().__init__()
+        self.offset_conv = nn.Conv2d(c_in, 18, 3, padding=1, bias=True)
+        self.regular_conv = nn.Conv2d(c_in, c_out, 3, padding=1, bias=False)
+        taps = torch.arange(3, dtype=torch.float32) - 1.0
+        self.register_buffer("tap_y", taps.repeat_interleave(3), persistent=False)
+        self.register_buffer("tap_x", taps.repeat(3), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, c, h, w = x.shape
+        limit = max(h, w) / 4.0
+        offset = self.offset_conv(x).clamp(-limit, limit).view(b, 9, 2, h, w)
+        ys = torch.arange(h, dtype=x.dtype, device=x.device).view(1, 1, h, 1)
+        xs = torch.arange(w, dtype=x.dtype, device=x.device).view(1, 1, 1, w)
+        py = ys + self.tap_y.view(1, 9, 1, 1) + offset[:, :, 0]  # [B, 9, H, W]
+        px = xs + self.tap_x.view(1, 9, 1, 1) + offset[:, :, 1]
+        # Pixel index -> grid_sample's [-1, 1] (align_corners=False: valid at any size).
+        grid = torch.stack(((2 * px + 1) / w - 1, (2 * py + 1) / h - 1), dim=-1)
+        taps = F.grid_sample(
+            x,
+            grid.view(b, 9 * h, w, 2),
+            mode="bilinear",
+            padding_mode="zeros",
+            align_corners=False,
+        )  # [B, C, 9H, W]
+        weight = self.regular_conv.weight
+        return F.conv2d(
+            taps.view(b, c * 9, h, w), weight.reshape(len(weight), -1, 1, 1)
+        )
+
+
+def _conv3x3(c_in: int, c_out: int, deform: bool) -> nn.Module:
+    return (
+        DeformConv3x3(c_in, c_out)
+        if deform
+        else nn.Conv2d(c_in, c_out, 3, 1, 1, bias=False)
+    )
+
+
+class ConvBlock(nn.Module):
+    """Two conv-BN-SELU stages (the full-resolution block)."""
+
+    def __init__(self, c_in: int, c_out: int) -> None:
+        super().__init__()
+        self.conv1 = _conv3x3(c_in, c_out, False)
+        self.bn1 = nn.BatchNorm2d(c_out)
+        self.conv2 = _conv3x3(c_out, c_out, False)
+        self.bn2 = nn.BatchNorm2d(c_out)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = F.selu(self.bn1(self.conv1(x)))
+        return F.selu(self.bn2(self.conv2(x)))
+
+
+class ResBlock(nn.Module):
+    """Residual block with a 1x1 projection shortcut; deformable convs when asked."""
+
+    def __init__(self, c_in: int, c_out: int, deform: bool) -> None:
+        super().__init__()
+        self.conv1 = _conv3x3(c_in, c_out, deform)
+        self.bn1 = nn.BatchNorm2d(c_out)
+        self.conv2 = _conv3x3(c_out, c_out, deform)
+        self.bn2 = nn.BatchNorm2d(c_out)
+        self.downsample = nn.Conv2d(c_in, c_out, 1, bias=True)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = F.selu(self.bn1(self.conv1(x)))
+        y = self.bn2(self.conv2(y))
+        return F.selu(y + self.downsample(x))
+
+
+class Aliked(nn.Module):
+    """ALIKED encoder, multi-scale aggregation and score head.
+
+    ``forward`` takes float RGB in [0, 1], shape [B, 3, H, W] of any size, and returns
+    the descriptor map [B, dim, H, W] (unit L2 norm per pixel) and the score map
+    [B, 1, H, W] in (0, 1).
+    """
+
+    def __init__(self, name: str = "aliked-n16") -> None:
+        super().__init__()
+        if name not in VARIANTS:
+            raise ValueError(f"name must be one of {sorted(VARIANTS)}, got {name!r}")
+        self.name = name
+        v = VARIANTS[name]
+        self.dim = v.dim
+        self.block1 = ConvBlock(3, v.c1)
+        self.block2 = ResBlock(v.c1, v.c2, deform=False)
+        self.block3 = ResBlock(v.c2, v.c3, deform=True)
+        self.block4 = ResBlock(v.c3, v.c4, deform=True)
+        q = v.dim // 4
+        self.conv1 = nn.Conv2d(v.c1, q, 1, bias=False)
+        self.conv2 = nn.Conv2d(v.c2, q, 1, bias=False)
+        self.conv3 = nn.Conv2d(v.c3, q, 1, bias=False)
+        self.conv4 = nn.Conv2d(v.c4, q, 1, bias=False)
+        self.score_head = nn.Sequential(
+            nn.Conv2d(v.dim, 8, 1, bias=False),
+            nn.SELU(),
+            nn.Conv2d(8, 4, 3, 1, 1, bias=False),
+            nn.SELU(),
+            nn.Conv2d(4, 4, 3, 1, 1, bias=False),
+            nn.SELU(),
+            nn.Conv2d(4, 1, 3, 1, 1, bias=False),
+        )
+
+    @classmethod
+    def pretrained(cls, name: str = "aliked-n16", **weights_kwargs) -> Aliked:
+        """The network with the verified published weights, in eval mode.
+
+        Every entry of the state dict except the SDDH head (:data:`UNUSED_PREFIXES`)
+        must match a parameter or buffer, and every parameter and buffer must be
+        loaded (strict load). ``weights_kwargs`` go to :func:`.weights.weights_path`.
+        """
+        state = load_state_dict(name, **weights_kwargs)
+        state = {k: v for k, v in state.items() if not k.startswith(UNUSED_PREFIXES)}
+        model = cls(name)
+        model.load_state_dict(state, strict=True)
+        return model.eval().requires_grad_(False)
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h, w = image.shape[-2:]
+        pad_h, pad_w = (-h) % PAD_MULTIPLE, (-w) % PAD_MULTIPLE
+        top, left = pad_h // 2, pad_w // 2
+        # Unconditional pad (zero-size when aligned): keeps an exported graph
+        # free of shape-dependent branches.
+        x = F.pad(image, (left, pad_w - left, top, pad_h - top), mode="replicate")
+        x1 = self.block1(x)
+        x2 = self.block2(F.avg_pool2d(x1, 2))
+        x3 = self.block3(F.avg_pool2d(x2, 4))
+        x4 = self.block4(F.avg_pool2d(x3, 4))
+        size = x1.shape[-2:]
+        feats = [F.selu(self.conv1(x1))]
+        for conv, xi in ((self.conv2, x2), (self.conv3, x3), (self.conv4, x4)):
+            up = F.interpolate(
+                F.selu(conv(xi)), size=size, mode="bilinear", align_corners=True
+            )
+            feats.append(up)
+        x1234 = torch.cat(feats, dim=1)
+        score = torch.sigmoid(self.score_head(x1234))
+        desc = F.normalize(x1234, p=2.0, dim=1)
+        return (
+            desc[..., top : top + h, left : left + w],
+            score[..., top : top + h, left : left + w],
+        )
