@@ -1,0 +1,342 @@
+"""Descriptor field: multi-resolution hash grid + bias-free MLP -> unit descriptor.
+
+The encoding reproduces tiny-cuda-nn's ``HashGrid`` (``encodings/grid.h``) as SplatLoc
+configures it, written only with ops the ONNX dynamo exporter maps to opset 18
+(int64 arithmetic, ``BitwiseXor``, ``Floor``, ``Cast``, ``Gather``, ``Where``). Matched:
+
+- per level ``scale = 2^(l log2 s) * base - 1`` and ``res = ceil(scale) + 1`` with
+  ``s = exp2(log2(R / base) / (L - 1))``;
+- level sizes ``min(next_multiple(res^3, 8), 2^T)``, tables concatenated level by level;
+- a dense index ``x + y res + z res^2`` where ``res^3 <= 2^T``, else the spatial hash
+  ``x*1 ^ y*2654435761 ^ z*805459861`` (uint32 wrap; exact here in int64 because
+  ``2^T`` divides ``2^32``), both taken modulo the level size;
+- ``pos = x * scale + 0.5`` (the offset the nerfstudio port missed), trilinear weights,
+  output ordered level-major, table initialised uniform in [-1e-4, 1e-4].
+
+Not matched (no tcnn here to test against): tcnn evaluates ``pos`` with a fused
+multiply-add in fp32, so a point within one ulp of a cell face may floor differently.
+
+Inputs are normalised by the scene box *isotropically* (divided by its longest side),
+so the finest cells are ``finest_cell`` metres on every axis; the official code scales
+each axis to [0, 1], which makes cells on the short axes finer than on the long one.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from tqdm import tqdm
+
+PRIMES = (1, 2654435761, 805459861)
+
+
+@dataclass(frozen=True)
+class FieldConfig:
+    """Architecture of the descriptor field (defaults: SplatLoc's decoder)."""
+
+    n_levels: int = 16
+    """Resolution levels of the hash grid."""
+    features_per_level: int = 2
+    """Features stored per table entry."""
+    log2_table_size: int = 19
+    """log2 of the entries per level (T); 17-18 suffices for a small room."""
+    base_resolution: int = 16
+    """Grid resolution of the coarsest level over the box's longest side."""
+    finest_cell: float = 0.06
+    """Target cell size in metres of the finest level: R = int(longest side / it)."""
+    hidden: int = 128
+    """Width of the MLP's hidden layers."""
+    n_hidden_layers: int = 3
+    """Hidden layers; the MLP has n_hidden_layers + 1 bias-free linear layers."""
+
+    def __post_init__(self) -> None:
+        for name in (
+            "n_levels",
+            "features_per_level",
+            "log2_table_size",
+            "base_resolution",
+            "hidden",
+            "n_hidden_layers",
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"FieldConfig.{name} must be a positive integer")
+        if not 2 <= self.n_levels <= 32:
+            raise ValueError("FieldConfig.n_levels must be in [2, 32]")
+        if not 4 <= self.log2_table_size <= 24:
+            raise ValueError("FieldConfig.log2_table_size must be in [4, 24]")
+        if not (self.finest_cell > 0 and math.isfinite(self.finest_cell)):
+            raise ValueError("FieldConfig.finest_cell must be a positive number")
+
+
+@dataclass(frozen=True)
+class GridLevels:
+    """Per-level constants of the hash grid, as tcnn derives them."""
+
+    scale: np.ndarray
+    """(L,) float32 ``pos = x * scale + 0.5``."""
+    resolution: np.ndarray
+    """(L,) int64 ``ceil(scale) + 1``."""
+    size: np.ndarray
+    """(L,) int64 table entries of the level."""
+    offset: np.ndarray
+    """(L,) int64 first entry of the level in the concatenated table."""
+    hashed: np.ndarray
+    """(L,) bool: the level's grid does not fit its table, so it is hashed."""
+
+    @classmethod
+    def derive(cls, config: FieldConfig, finest_resolution: int) -> GridLevels:
+        L, base = config.n_levels, config.base_resolution
+        T = 1 << config.log2_table_size
+        log2_s = math.log2(max(finest_resolution, base) / base) / (L - 1)
+        scale = np.array(
+            [np.float32(2.0 ** (lv * log2_s) * base - 1.0) for lv in range(L)],
+            np.float32,
+        )
+        res = np.ceil(scale).astype(np.int64) + 1
+        dense = res**3
+        size = np.minimum((dense + 7) // 8 * 8, T)
+        offset = np.concatenate([[0], np.cumsum(size)[:-1]]).astype(np.int64)
+        return cls(scale, res, size.astype(np.int64), offset, dense > T)
+
+
+class HashGrid(nn.Module):
+    """Multi-resolution hash encoding of points in [0, 1]^3 -> (N, L * F)."""
+
+    def __init__(self, config: FieldConfig, finest_resolution: int):
+        super().__init__()
+        self.levels = GridLevels.derive(config, finest_resolution)
+        lv = self.levels
+        F_ = config.features_per_level
+        self.n_output = config.n_levels * F_
+        table = torch.empty(int(lv.size.sum()), F_).uniform_(-1e-4, 1e-4)
+        self.table = nn.Parameter(table)
+        res = torch.from_numpy(lv.resolution)
+        self.register_buffer("scale", torch.from_numpy(lv.scale)[:, None])
+        self.register_buffer("strides", torch.stack([res * 0 + 1, res, res * res], 1))
+        self.register_buffer("size", torch.from_numpy(lv.size)[:, None])
+        self.register_buffer("offset", torch.from_numpy(lv.offset)[:, None])
+        self.register_buffer("hashed", torch.from_numpy(lv.hashed.astype(np.int64)))
+        self.register_buffer("primes", torch.tensor(PRIMES, dtype=torch.int64))
+        corners = [[(c >> 2) & 1, (c >> 1) & 1, c & 1] for c in range(8)]
+        self.register_buffer("corners", torch.tensor(corners, dtype=torch.int64))
+
+    def indices(self, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Table rows (N, L, 8) int64 and trilinear weights (N, L, 8) of ``u``."""
+        pos = u[:, None, :] * self.scale[None] + 0.5  # [N, L, 3]
+        cell = torch.floor(pos)
+        frac = pos - cell
+        c = cell.to(torch.int64)[:, :, None, :] + self.corners  # [N, L, 8, 3]
+        dense = (c * self.strides[None, :, None, :]).sum(-1)
+        p = c * self.primes
+        hashed = torch.bitwise_xor(torch.bitwise_xor(p[..., 0], p[..., 1]), p[..., 2])
+        h = self.hashed[None, :, None]
+        idx = (dense + h * (hashed - dense)) % self.size[None] + self.offset[None]
+        w = torch.where(
+            self.corners == 1, frac[:, :, None, :], 1.0 - frac[:, :, None, :]
+        )
+        return idx, w.prod(-1)
+
+    def forward(self, u: torch.Tensor) -> torch.Tensor:
+        idx, w = self.indices(u)
+        n, L = idx.shape[0], idx.shape[1]
+        feats = torch.index_select(self.table, 0, idx.reshape(-1))
+        feats = feats.reshape(n, L, 8, -1)
+        return (feats * w[..., None]).sum(2).reshape(n, -1)
+
+
+class DescriptorField(nn.Module):
+    """World points (N, 3) float32 -> unit descriptors (N, D) float32."""
+
+    def __init__(
+        self,
+        box_min: np.ndarray,
+        box_max: np.ndarray,
+        descriptor_dim: int,
+        config: FieldConfig | None = None,
+        seed: int = 0,
+    ):
+        super().__init__()
+        with torch.random.fork_rng():
+            torch.manual_seed(seed)
+            self._build(box_min, box_max, descriptor_dim, config)
+
+    def _build(self, box_min, box_max, descriptor_dim, config) -> None:
+        self.config = config or FieldConfig()
+        lo = np.asarray(box_min, np.float64)
+        hi = np.asarray(box_max, np.float64)
+        if lo.shape != (3,) or hi.shape != (3,) or not np.all(np.isfinite([lo, hi])):
+            raise ValueError("box_min and box_max must be finite 3-vectors")
+        if np.any(hi <= lo):
+            raise ValueError(
+                f"box_max must exceed box_min on every axis, got {lo} .. {hi}"
+            )
+        if not (isinstance(descriptor_dim, int) and descriptor_dim >= 1):
+            raise ValueError(
+                f"descriptor_dim must be a positive integer, got {descriptor_dim!r}"
+            )
+        extent = float((hi - lo).max())
+        self.finest_resolution = int(extent / self.config.finest_cell)
+        self.descriptor_dim = descriptor_dim
+        self.register_buffer("box_min", torch.tensor(lo, dtype=torch.float32))
+        self.register_buffer("box_max", torch.tensor(hi, dtype=torch.float32))
+        self.register_buffer(
+            "inv_extent", torch.tensor(1.0 / extent, dtype=torch.float32)
+        )
+        self.grid = HashGrid(self.config, self.finest_resolution)
+        dims = [self.grid.n_output] + [self.config.hidden] * self.config.n_hidden_layers
+        layers: list[nn.Module] = []
+        for a, b in itertools.pairwise(dims):
+            layers += [nn.Linear(a, b, bias=False), nn.ReLU()]
+        layers.append(nn.Linear(dims[-1], descriptor_dim, bias=False))
+        self.mlp = nn.Sequential(*layers)
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        """World points -> the grid's [0, 1]^3; points outside the box are clamped
+        to it."""
+        x = torch.minimum(torch.maximum(x, self.box_min), self.box_max)
+        return (x - self.box_min) * self.inv_extent
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.normalize(self.mlp(self.grid(self.normalize(x))), dim=-1)
+
+    @property
+    def num_grid_params(self) -> int:
+        return self.grid.table.numel()
+
+    @torch.no_grad()
+    def predict(self, points: np.ndarray, batch: int = 65536) -> np.ndarray:
+        """Descriptors (N, D) float32 for world points (N, 3), in batches."""
+        p = np.asarray(points, np.float32)
+        if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
+            raise ValueError(f"points must be a finite (N, 3) array, got {p.shape}")
+        out = [
+            self(torch.from_numpy(p[s : s + batch])) for s in range(0, len(p), batch)
+        ]
+        return (
+            torch.cat(out).numpy()
+            if out
+            else np.zeros((0, self.descriptor_dim), np.float32)
+        )
+
+
+@dataclass(frozen=True)
+class DistillConfig:
+    """Surface-aware distillation (Adam as SplatLoc; batch/epochs sized for CPU)."""
+
+    lr: float = 1e-3
+    """Adam learning rate for grid and MLP."""
+    batch_size: int = 4096
+    """Surface samples per step (official: 256 on a GPU)."""
+    epochs: int = 20
+    """Passes over the training samples (official: 41)."""
+    betas: tuple[float, float] = (0.9, 0.99)
+    """Adam betas."""
+    grid_eps: float = 1e-15
+    """Adam epsilon of the hash table (tiny, as instant-NGP: rare entries move)."""
+    mlp_weight_decay: float = 1e-6
+    """L2 weight decay of the MLP only."""
+    holdout_fraction: float = 0.05
+    """Share of the samples kept out of training to report the cosine on."""
+    seed: int = 0
+    """Seed of the hold-out split and the shuffling."""
+
+    def __post_init__(self) -> None:
+        if not (self.lr > 0 and self.grid_eps > 0 and self.mlp_weight_decay >= 0):
+            raise ValueError("DistillConfig: lr and grid_eps must be > 0, decay >= 0")
+        if not (isinstance(self.batch_size, int) and self.batch_size >= 1):
+            raise ValueError("DistillConfig.batch_size must be a positive integer")
+        if not (isinstance(self.epochs, int) and self.epochs >= 1):
+            raise ValueError("DistillConfig.epochs must be a positive integer")
+        if not 0.0 < self.holdout_fraction < 1.0:
+            raise ValueError("DistillConfig.holdout_fraction must be in (0, 1)")
+
+
+@dataclass(frozen=True)
+class DistillResult:
+    """What a distillation run measured."""
+
+    epoch_loss: tuple[float, ...]
+    """Mean training loss (1 - cos) per epoch."""
+    holdout_cosine: float
+    """Mean cosine between field and fused descriptors on held-out samples."""
+    holdout_cosine_p10: float
+    """10th percentile of the held-out cosine (the poorly fitted tail)."""
+    n_train: int
+    n_holdout: int
+    seconds: float
+
+
+def distill(
+    field: DescriptorField,
+    points: np.ndarray,
+    descriptors: np.ndarray,
+    config: DistillConfig | None = None,
+    progress: bool = True,
+) -> DistillResult:
+    """Fit ``field`` to unit ``descriptors`` at surface ``points`` with loss 1 - cos."""
+    cfg = config or DistillConfig()
+    p = np.asarray(points, np.float32)
+    d = np.asarray(descriptors, np.float32)
+    if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
+        raise ValueError(f"points must be a finite (N, 3) array, got {p.shape}")
+    if d.shape != (len(p), field.descriptor_dim) or not np.all(np.isfinite(d)):
+        raise ValueError(
+            f"descriptors must be finite with shape ({len(p)}, {field.descriptor_dim}),"
+            f" got {d.shape}"
+        )
+    if len(p) < 20:
+        raise ValueError(f"need at least 20 surface samples to distill, got {len(p)}")
+    t0 = time.perf_counter()
+    gen = torch.Generator().manual_seed(cfg.seed)
+    perm = torch.randperm(len(p), generator=gen)
+    n_hold = max(1, round(cfg.holdout_fraction * len(p)))
+    hold, train = perm[:n_hold], perm[n_hold:]
+    P, Dt = (
+        torch.from_numpy(p),
+        torch.from_numpy(F.normalize(torch.from_numpy(d)).numpy()),
+    )
+    opt = torch.optim.Adam(
+        [
+            {"params": [field.grid.table], "eps": cfg.grid_eps},
+            {"params": field.mlp.parameters(), "weight_decay": cfg.mlp_weight_decay},
+        ],
+        lr=cfg.lr,
+        betas=cfg.betas,
+    )
+    steps = math.ceil(len(train) / cfg.batch_size)
+    losses = []
+    field.train()
+    with tqdm(
+        total=cfg.epochs * steps, desc="distill field", disable=not progress
+    ) as bar:
+        for _ in range(cfg.epochs):
+            order = train[torch.randperm(len(train), generator=gen)]
+            total = 0.0
+            for s in range(steps):
+                b = order[s * cfg.batch_size : (s + 1) * cfg.batch_size]
+                loss = 1.0 - (field(P[b]) * Dt[b]).sum(-1).mean()
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                total += float(loss.detach()) * len(b)
+                bar.update()
+            losses.append(total / len(train))
+            bar.set_postfix(loss=f"{losses[-1]:.4f}")
+    field.eval()
+    cos = (field.predict(p[hold.numpy()]) * Dt[hold].numpy()).sum(-1)
+    return DistillResult(
+        tuple(losses),
+        float(cos.mean()),
+        float(np.percentile(cos, 10)),
+        len(train),
+        n_hold,
+        time.perf_counter() - t0,
+    )
