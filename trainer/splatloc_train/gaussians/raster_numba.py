@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from numba import njit, parallel_chunksize, prange
+from numba import njit, prange
 
 from .constants import ALPHA_MAX, ALPHA_MIN, GSPLAT_PIXEL_OFFSET, T_MIN, TILE_SIZE
 
@@ -30,8 +30,6 @@ _ONE = np.float32(1.0)
 _TILE = TILE_SIZE
 _TILE_PIXELS = TILE_SIZE * TILE_SIZE
 _TILE_F = np.float32(TILE_SIZE)
-# Tiles handed to a thread at a time: small chunks balance uneven tile loads.
-_CHUNK = 4
 _N_GRADS = 6  # mean x, mean y, conic a, b, c, opacity; features follow
 
 
@@ -192,6 +190,7 @@ def _backward(
         v_col = np.zeros((_TILE_PIXELS, n_ch), np.float32)
         v_a = np.zeros(_TILE_PIXELS, np.float32)
         behind = np.zeros((_TILE_PIXELS, n_ch), np.float32)
+        g_feat = np.zeros(n_ch, np.float32)
         k_max = -1
         for py in range(y0, y1):
             for px in range(x0, x1):
@@ -216,6 +215,7 @@ def _backward(
             g_b = np.float32(0.0)
             g_c = np.float32(0.0)
             g_op = np.float32(0.0)
+            g_feat[:] = 0.0
             bx0, bx1, by0, by1 = _pixel_box(
                 mx, my, radii[g, 0], radii[g, 1], x0, x1, y0, y1
             )
@@ -239,7 +239,7 @@ def _backward(
                     v_al = t_fin[p] * ra * v_a[p]
                     for ch in range(n_ch):
                         f = feats[g, ch]
-                        grads[k, _N_GRADS + ch] += fac * v_col[p, ch]
+                        g_feat[ch] += fac * v_col[p, ch]
                         v_al += (f * trans[p] - behind[p, ch] * ra) * v_col[p, ch]
                         behind[p, ch] += f * fac
                     if op * vis <= _AMAX:
@@ -256,6 +256,7 @@ def _backward(
             grads[k, 3] = g_b
             grads[k, 4] = g_c
             grads[k, 5] = g_op
+            grads[k, _N_GRADS:] = g_feat
     return grads
 
 
@@ -311,8 +312,7 @@ class _RasterizeNumba(torch.autograd.Function):
         tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
         tiles_y = (height + TILE_SIZE - 1) // TILE_SIZE
         start, gids = _bin_tiles(arrays[0], arrays[4], order, tiles_x, tiles_y)
-        with parallel_chunksize(_CHUNK):
-            image, t_final, last = _forward(*arrays, start, gids, width, height)
+        image, t_final, last = _forward(*arrays, start, gids, width, height)
         ctx.state = (arrays, start, gids, t_final, last)
         alpha = torch.from_numpy(1.0 - t_final)[..., None]
         return torch.from_numpy(image), alpha
@@ -320,10 +320,9 @@ class _RasterizeNumba(torch.autograd.Function):
     @staticmethod
     def backward(ctx, v_image, v_alpha):
         arrays, start, gids, t_final, last = ctx.state
-        with parallel_chunksize(_CHUNK):
-            grads = _backward(
-                *arrays, start, gids, t_final, last, _np(v_image), _np(v_alpha[..., 0])
-            )
+        grads = _backward(
+            *arrays, start, gids, t_final, last, _np(v_image), _np(v_alpha[..., 0])
+        )
         g = torch.from_numpy(_reduce(gids, grads, arrays[0].shape[0]))
         return g[:, 0:2], g[:, 2:5], g[:, 5], g[:, 6:], None, None, None, None
 
