@@ -1,0 +1,113 @@
+"""``splatloc-export WS MAP``: pack a trained workspace into one ``.slmap`` file."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from splatloc_train.workspace import Workspace, WorkspaceError
+
+from .export import ExportConfig, export_map
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(
+            f"expected WxH such as 640x480, got {text!r}"
+        ) from e
+    if w < 16 or h < 16:
+        raise argparse.ArgumentTypeError(f"size {w}x{h} is too small (min 16x16)")
+    return w, h
+
+
+def emit_ply(ws: Workspace, path: Path) -> str:
+    """Gaussians when the workspace has them, else the landmarks as small splats."""
+    from .ply import write_gaussians_ply
+
+    if ws.path("gaussians.ply").exists():
+        path.write_bytes(ws.path("gaussians.ply").read_bytes())
+        return "gaussians"
+    lm = ws.load_arrays("landmarks")
+    n = len(lm["xyz"])
+    s = (lm["saliency"] - lm["saliency"].min()) / max(np.ptp(lm["saliency"]), 1e-9)
+    rgb = np.stack([s, 0.3 + 0.4 * (1 - s), 1 - s], axis=1)  # saliency as colour
+    write_gaussians_ply(
+        path,
+        lm["xyz"],
+        rgb,
+        np.full(n, 0.9),
+        np.full((n, 3), 0.01),
+        np.tile([1.0, 0, 0, 0], (n, 1)),
+        extra={"saliency": lm["saliency"], "landmark_score": lm["score"]},
+    )
+    return "landmarks"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="splatloc-export",
+        description="Export a SplatLoc workspace to a compact, validated map file.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("workspace", help="workspace folder written by splatloc-train")
+    p.add_argument("map", help="output .slmap file")
+    p.add_argument(
+        "--descriptors",
+        choices=["baked", "decoder", "both"],
+        default="baked",
+        help="pre-decode descriptors at the landmarks, ship the ONNX decoder, or both",
+    )
+    p.add_argument("--precision", choices=["fp32", "fp16", "int8"], default="fp16")
+    p.add_argument(
+        "--extractor-size",
+        type=_size,
+        default=None,
+        metavar="WxH",
+        help="input size of the query extractor (default: the keyframes' size)",
+    )
+    p.add_argument("--max-keypoints", type=int, default=1024)
+    p.add_argument(
+        "--emit-ply",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="also write Gaussians (or landmarks) as an INRIA 3DGS PLY",
+    )
+    a = p.parse_args(argv)
+    out = Path(a.map)
+    if not out.parent.is_dir():
+        print(f"splatloc-export: folder {out.parent} does not exist", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    try:
+        cfg = ExportConfig(
+            a.descriptors, a.precision, a.extractor_size, a.max_keypoints
+        )
+        contents = export_map(a.workspace, out, cfg)
+        if a.emit_ply:
+            what = emit_ply(Workspace.open(a.workspace), a.emit_ply)
+            print(f"splatloc-export: wrote {what} to {a.emit_ply}")
+    except (WorkspaceError, ValueError) as e:
+        print(f"splatloc-export: {e}", file=sys.stderr)
+        return 2
+    n, d = len(contents.landmark_xyz), contents.extractor.descriptor_dim
+    raw = n * d * 4
+    size = out.stat().st_size
+    print(
+        f"splatloc-export: wrote {out} ({size / 1e6:.2f} MB, {n} landmarks, "
+        f"{contents.keyframes.count} keyframes, descriptors {a.descriptors}/"
+        f"{a.precision}) in {time.perf_counter() - t0:.0f} s; raw float32 landmark "
+        f"descriptors alone would be {raw / 1e6:.2f} MB"
+    )
+    print(f"  inspect it with: splatloc-inspect {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,79 @@
+"""Landmark descriptors at run time: baked in the map, or decoded by the map's ONNX
+descriptor field behind a least-recently-used cache.
+
+The cache matters in video mode, where consecutive frames see mostly the same
+landmarks: each landmark is decoded once and then read from memory.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .mapfile import MapFile
+from .memory import resident_bytes
+
+
+class DescriptorSource:
+    """``source(ids) -> (len(ids), D) float32`` unit descriptors."""
+
+    def __init__(self, map_file: MapFile, threads: int, cache_size: int) -> None:
+        self._baked = map_file.descriptors
+        self._xyz = map_file.landmarks.positions().astype(np.float32)
+        self.session_bytes = 0
+        self._session = None
+        if self._baked is None:
+            import onnxruntime as ort
+
+            if map_file.decoder is None:
+                raise ValueError("the map has neither baked descriptors nor a decoder")
+            dec = map_file.decoder
+            so = ort.SessionOptions()
+            so.intra_op_num_threads = threads
+            so.inter_op_num_threads = 1
+            so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+            rss = resident_bytes()
+            self._session = ort.InferenceSession(
+                bytes(dec.model), so, providers=["CPUExecutionProvider"]
+            )
+            self.session_bytes = max(0, resident_bytes() - rss)
+            self._io = (dec.input_name, dec.output_name)
+            n = len(self._xyz)
+            self._slots = min(cache_size, n)
+            self._cache = np.zeros((self._slots, dec.dim), np.float32)
+            self._slot_of = np.full(n, -1, np.int64)  # landmark -> slot
+            self._owner = np.full(self._slots, -1, np.int64)  # slot -> landmark
+            self._used = np.zeros(self._slots, np.int64)  # last use tick
+            self._tick = 0
+
+    @property
+    def cache_bytes(self) -> int:
+        if self._session is None:
+            return 0
+        return self._cache.nbytes + self._slot_of.nbytes + self._owner.nbytes
+
+    def __call__(self, ids: np.ndarray) -> np.ndarray:
+        ids = np.asarray(ids, np.int64)
+        if self._baked is not None:
+            return self._baked.decode(ids)
+        if len(ids) > self._slots:  # more than the cache holds: decode directly
+            return self._run(ids)
+        self._tick += 1
+        miss = ids[self._slot_of[ids] < 0]
+        if len(miss):
+            # evict the least recently used slots that this query does not need
+            busy = np.zeros(self._slots, bool)
+            busy[self._slot_of[ids][self._slot_of[ids] >= 0]] = True
+            free = np.flatnonzero(~busy)
+            take = free[np.argsort(self._used[free], kind="stable")[: len(miss)]]
+            old = self._owner[take]
+            self._slot_of[old[old >= 0]] = -1
+            self._cache[take] = self._run(miss)
+            self._owner[take] = miss
+            self._slot_of[miss] = take
+        slots = self._slot_of[ids]
+        self._used[slots] = self._tick
+        return self._cache[slots]
+
+    def _run(self, ids: np.ndarray) -> np.ndarray:
+        name_in, name_out = self._io
+        return self._session.run([name_out], {name_in: self._xyz[ids]})[0]

@@ -1,0 +1,450 @@
+"""``Localizer``: one map, one camera frame in, a pose out — with no torch.
+
+Per frame: validate -> extract (the map's ONNX extractor) -> retrieve keyframes (VLAD
+over the query's descriptors) -> cull landmarks (the retrieved keyframes' visibility
+lists, or the prior pose in video mode) -> descriptors of the candidates (baked, or the
+ONNX decoder behind a cache) -> mutual-NN + ratio matching -> RANSAC PnP + LM ->
+accept or reject. The result carries per-stage timings and, on failure, the reason.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .cull import in_frustum, limit, visible_from_keyframes
+from .decode import DescriptorSource
+from .extract import Extractor, Features, check_rgb
+from .geometry import matrix_to_quat_wxyz
+from .mapfile import MapFile
+from .match import match_mutual
+from .memory import resident_bytes
+from .pnp import PnPOptions, estimate_pose
+from .retrieval import rank, vlad
+
+
+@dataclass(frozen=True)
+class LocalizerOptions:
+    """Per-frame knobs; ``None`` takes the map's default budget."""
+
+    max_keypoints: int | None = None
+    """Query keypoints to match, best first (<= the extractor graph's top-K)."""
+    retrieval_top_k: int | None = None
+    """Keyframes retrieved per query."""
+    max_candidates: int | None = None
+    """Candidate landmarks matched per query."""
+    ratio_test: float = 0.95
+    """Lowe ratio on descriptor distances (>= 1 disables)."""
+    min_similarity: float = 0.5
+    """Smallest cosine similarity of a kept match."""
+    ransac_threshold_px: float = 4.0
+    """PnP inlier threshold in pixels (at the extractor's resolution)."""
+    ransac_iterations: int = 2000
+    """Maximum RANSAC iterations."""
+    ransac_confidence: float = 0.9999
+    """RANSAC stopping confidence."""
+    pnp_backend: str = "usac_magsac"
+    """"usac_magsac" or "ransac_p3p" (see :mod:`splatloc_rt.pnp`)."""
+    min_inliers: int = 30
+    """Fewest PnP inliers to accept a pose."""
+    min_inlier_ratio: float = 0.2
+    """Fewest inliers per match to accept a pose."""
+    max_reprojection_error_px: float = 2.5
+    """Largest mean inlier reprojection error to accept a pose."""
+    threads: int = 2
+    """Threads for onnxruntime (intra-op) and OpenCV."""
+    latency_budget_ms: float | None = None
+    """Per-frame target; when exceeded the next frames use fewer keypoints and
+    candidates (and say so in the result)."""
+    memory_budget_mb: float | None = None
+    """Resident-memory target; :meth:`Localizer.memory_report` compares against it."""
+    video_max_gap_ms: float = 500.0
+    """In video mode, a prior pose older than this is not used."""
+    video_margin_px: float = 48.0
+    """In video mode, landmarks projecting this far outside the image are kept."""
+    decoder_cache_size: int = 50_000
+    """Landmark descriptors the decoder cache keeps (decoder maps only)."""
+
+    def __post_init__(self) -> None:
+        for name in ("max_keypoints", "retrieval_top_k", "max_candidates"):
+            v = getattr(self, name)
+            if v is not None and (int(v) != v or v < 1):
+                raise ValueError(f"LocalizerOptions.{name} must be >= 1 or None")
+        for name in ("min_inliers", "ransac_iterations", "threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"LocalizerOptions.{name} must be >= 1")
+        if not 0 <= self.min_inlier_ratio <= 1:
+            raise ValueError("LocalizerOptions.min_inlier_ratio must be in [0, 1]")
+        if not self.ransac_threshold_px > 0:
+            raise ValueError("LocalizerOptions.ransac_threshold_px must be > 0")
+        for name in ("latency_budget_ms", "memory_budget_mb"):
+            v = getattr(self, name)
+            if v is not None and not v > 0:
+                raise ValueError(f"LocalizerOptions.{name} must be > 0 or None")
+
+
+@dataclass(frozen=True)
+class LocalizeResult:
+    """What one query produced (pycolmap-style pose: world-to-camera)."""
+
+    success: bool
+    cam_from_world: np.ndarray = field(repr=False)
+    """4x4 world-to-camera; identity when ``success`` is False."""
+    num_keypoints: int = 0
+    num_candidates: int = 0
+    num_matches: int = 0
+    num_inliers: int = 0
+    reprojection_error_px: float = float("inf")
+    """Mean reprojection error of the inliers (at the extractor's resolution)."""
+    retrieved: tuple[int, ...] = ()
+    """Keyframe ids retrieved (empty when the video prior was used)."""
+    used_prior: bool = False
+    """True when the previous pose culled the landmarks (video mode)."""
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    """Milliseconds per stage and ``total``."""
+    reason: str = ""
+    """Why the query failed, or why it ran degraded; empty otherwise."""
+    degraded: bool = False
+    """True when budgets cut keypoints/candidates for this frame."""
+    inliers: np.ndarray | None = field(default=None, repr=False)
+    """(num_matches, 4) float32 rows (u, v, landmark id, inlier) for drawing."""
+
+    @property
+    def quat_wxyz(self) -> np.ndarray:
+        return matrix_to_quat_wxyz(self.cam_from_world[:3, :3])
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.cam_from_world[:3, 3].copy()
+
+    def to_hloc_line(self, name: str) -> str:
+        """``name qw qx qy qz tx ty tz`` (world-to-camera), hloc's pose format."""
+        if not self.success:
+            raise ValueError(f"{name}: no pose to write ({self.reason})")
+        vals = [*self.quat_wxyz, *self.t]
+        return " ".join([name, *(repr(float(v)) for v in vals)])
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+        self._t0 = time.perf_counter()
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        t = time.perf_counter()
+        yield
+        self.ms[name] = self.ms.get(name, 0.0) + 1e3 * (time.perf_counter() - t)
+
+    def total(self) -> dict[str, float]:
+        return {**self.ms, "total": 1e3 * (time.perf_counter() - self._t0)}
+
+
+class Localizer:
+    """Localize camera frames against one ``.slmap``. Create with :meth:`from_file`
+    or :meth:`from_bytes`; use as a context manager or call :meth:`close`."""
+
+    def __init__(self, map_file: MapFile, options: LocalizerOptions | None) -> None:
+        self._map = map_file
+        opt = options or LocalizerOptions()
+        b = map_file.budgets
+        self.options = replace(
+            opt,
+            max_keypoints=opt.max_keypoints or b.max_keypoints,
+            retrieval_top_k=opt.retrieval_top_k or b.retrieval_top_k,
+            max_candidates=opt.max_candidates or b.max_candidates,
+            latency_budget_ms=opt.latency_budget_ms or b.latency_ms,
+            memory_budget_mb=opt.memory_budget_mb or b.memory_mb,
+        )
+        cv2.setNumThreads(self.options.threads)
+        rss0 = resident_bytes()
+        ex = map_file.extractor
+        self._extractor = Extractor.from_bytes(
+            bytes(ex.model), threads=self.options.threads
+        )
+        rss1 = resident_bytes()
+        self._xyz = map_file.landmarks.positions().astype(np.float32)
+        self._saliency = np.asarray(map_file.landmarks.saliency, np.float64)
+        self._descriptors = DescriptorSource(
+            map_file, self.options.threads, self.options.decoder_cache_size
+        )
+        self._session_bytes = {
+            "extractor_session": max(0, rss1 - rss0),
+            "decoder_session": self._descriptors.session_bytes,
+        }
+        self._codebook = np.asarray(map_file.retrieval.codebook, np.float32)
+        self._global = np.asarray(map_file.keyframes.global_descriptors)
+        self._scale = 1.0  # budget scale on keypoints and candidates
+        self._prior: tuple[np.ndarray, float] | None = None
+        self._last_ts: float | None = None
+        self._closed = False
+
+    @classmethod
+    def from_file(
+        cls, path: str | os.PathLike, options: LocalizerOptions | None = None
+    ) -> Localizer:
+        """Open and validate a map file (``MapFormatError`` when it is bad)."""
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"map file {path} does not exist")
+        return cls(MapFile.open(path), options)
+
+    @classmethod
+    def from_bytes(cls, data, options: LocalizerOptions | None = None) -> Localizer:
+        """Validate a map held in memory (``MapFormatError`` when it is bad)."""
+        return cls(MapFile.from_bytes(data), options)
+
+    def __enter__(self) -> Localizer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Release the sessions and the map; further calls raise RuntimeError."""
+        if not self._closed:
+            self._closed = True
+            self._extractor = None
+            self._descriptors = None
+            self._map.close()
+
+    @property
+    def input_size(self) -> tuple[int, int]:
+        """(width, height) the extractor runs at; other sizes are resized to it."""
+        return self._extractor.width, self._extractor.height
+
+    # ------------------------------------------------------------------ public
+    def localize(self, image: np.ndarray, camera: Camera) -> LocalizeResult:
+        """Localize one frame from scratch (retrieval, no prior)."""
+        return self._run(image, camera, prior=None)
+
+    def localize_for_video(
+        self, image: np.ndarray, camera: Camera, timestamp_ms: float
+    ) -> LocalizeResult:
+        """Localize a frame of a stream: the last accepted pose, if recent, culls the
+        landmarks directly and retrieval is skipped; on failure it falls back to
+        retrieval. Timestamps must increase."""
+        self._check_open()
+        ts = float(timestamp_ms)
+        if self._last_ts is not None and ts <= self._last_ts:
+            raise ValueError(
+                f"timestamp_ms must increase: got {ts} after {self._last_ts}"
+            )
+        self._last_ts = ts
+        prior = None
+        if (
+            self._prior is not None
+            and ts - self._prior[1] <= self.options.video_max_gap_ms
+        ):
+            prior = self._prior[0]
+        res = self._run(image, camera, prior=prior)
+        if prior is not None and not res.success:
+            first = res
+            res = self._run(image, camera, prior=None)
+            res = replace(
+                res,
+                timings_ms={
+                    k: res.timings_ms.get(k, 0) + first.timings_ms.get(k, 0)
+                    for k in {*res.timings_ms, *first.timings_ms}
+                },
+                reason=res.reason or f"prior failed ({first.reason}), retrieval used",
+            )
+        if res.success:
+            self._prior = (res.cam_from_world, ts)
+        return res
+
+    def memory_report(self) -> dict[str, int]:
+        """Resident bytes per component: map sections, ONNX sessions, caches, and the
+        whole process."""
+        self._check_open()
+        rep = {f"map.{k}": int(v) for k, v in self._map.section_sizes.items()}
+        rep.update(self._session_bytes)
+        rep["landmark_positions"] = self._xyz.nbytes
+        rep["descriptor_cache"] = self._descriptors.cache_bytes
+        rep["process_resident"] = resident_bytes()
+        return rep
+
+    # ---------------------------------------------------------------- internals
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("this Localizer is closed; create a new one")
+
+    def _prepare(self, image: np.ndarray, camera: Camera) -> tuple[np.ndarray, Camera]:
+        if not isinstance(camera, Camera):
+            raise ValueError(
+                f"camera must be a splatloc_rt Camera (Camera.pinhole(...)), "
+                f"got {type(camera).__name__}"
+            )
+        if (
+            isinstance(image, np.ndarray)
+            and image.ndim == 2
+            and image.dtype == np.uint8
+        ):
+            image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
+        check_rgb(image)
+        camera.check_image(image)
+        if image.size == 0:
+            raise ValueError("image is empty")
+        w, h = self.input_size
+        if (camera.width, camera.height) != (w, h):
+            image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
+            camera = camera.scaled(w, h)
+        return np.ascontiguousarray(image), camera
+
+    def _budget(self) -> tuple[int, int, bool]:
+        o = self.options
+        k = max(64, int(o.max_keypoints * self._scale))
+        c = max(256, int(o.max_candidates * self._scale))
+        return k, c, self._scale < 1.0
+
+    def _run(
+        self, image: np.ndarray, camera: Camera, prior: np.ndarray | None
+    ) -> LocalizeResult:
+        self._check_open()
+        timer = _Timer()
+        image, cam = self._prepare(image, camera)
+        n_kp, n_cand, degraded = self._budget()
+        with timer.stage("extract"):
+            feats: Features = self._extractor(image)
+        kp, desc = feats.keypoints[:n_kp], feats.descriptors[:n_kp]
+
+        def fail(reason: str, **kw) -> LocalizeResult:
+            return self._finish(
+                LocalizeResult(
+                    False,
+                    np.eye(4),
+                    num_keypoints=len(kp),
+                    timings_ms=timer.total(),
+                    reason=reason,
+                    degraded=degraded,
+                    **kw,
+                )
+            )
+
+        if len(kp) < 4:
+            return fail("too few keypoints: the image is textureless or blank")
+        retrieved: tuple[int, ...] = ()
+        with timer.stage("retrieve"):
+            if prior is None:
+                g = vlad(desc, self._codebook)
+                top, _ = rank(g, self._global, self.options.retrieval_top_k)
+                retrieved = tuple(int(i) for i in top)
+        with timer.stage("cull"):
+            if prior is None:
+                kf = self._map.keyframes
+                ids, seen_by = visible_from_keyframes(
+                    kf.visible_offsets, kf.visible_indices, np.array(retrieved)
+                )
+                prio = seen_by + self._saliency[ids] / (1.0 + self._saliency.max())
+            else:
+                mask = in_frustum(
+                    self._xyz, prior, cam, margin_px=self.options.video_margin_px
+                )
+                ids = np.flatnonzero(mask)
+                prio = self._saliency[ids]
+            ids = limit(ids, prio, n_cand) if len(ids) else ids
+        if len(ids) < 4:
+            return fail(
+                "no landmarks visible from the retrieved keyframes or the prior",
+                retrieved=retrieved,
+                used_prior=prior is not None,
+            )
+        with timer.stage("decode"):
+            lm_desc = self._descriptors(ids)
+        with timer.stage("match"):
+            qi, li, _ = match_mutual(
+                desc,
+                lm_desc,
+                ratio=self.options.ratio_test,
+                min_similarity=self.options.min_similarity,
+            )
+        common = {
+            "num_keypoints": len(kp),
+            "num_candidates": len(ids),
+            "num_matches": len(qi),
+            "retrieved": retrieved,
+            "used_prior": prior is not None,
+        }
+        if len(qi) < self.options.min_inliers:
+            return fail(
+                f"{len(qi)} matches, fewer than min_inliers "
+                f"{self.options.min_inliers}: an unmapped or textureless view",
+                **{k: v for k, v in common.items() if k != "num_keypoints"},
+            )
+        o = self.options
+        with timer.stage("pnp"):
+            pnp = estimate_pose(
+                kp[qi],
+                self._xyz[ids[li]],
+                cam,
+                PnPOptions(
+                    threshold_px=o.ransac_threshold_px,
+                    iterations=o.ransac_iterations,
+                    confidence=o.ransac_confidence,
+                    backend=o.pnp_backend,
+                ),
+            )
+        rows = np.c_[kp[qi], ids[li], pnp.inlier_mask].astype(np.float32)
+        reason = self._reject(
+            pnp.success, pnp.num_inliers, len(qi), pnp.reprojection_error_px
+        )
+        if reason:
+            res = fail(
+                reason,
+                **{k: v for k, v in common.items() if k != "num_keypoints"},
+                num_inliers=pnp.num_inliers,
+                reprojection_error_px=pnp.reprojection_error_px,
+                inliers=rows,
+            )
+            return res
+        return self._finish(
+            LocalizeResult(
+                True,
+                pnp.cam_from_world,
+                num_inliers=pnp.num_inliers,
+                reprojection_error_px=pnp.reprojection_error_px,
+                timings_ms=timer.total(),
+                reason="degraded: budgets cut keypoints/candidates" if degraded else "",
+                degraded=degraded,
+                inliers=rows,
+                **common,
+            )
+        )
+
+    def _reject(self, ok: bool, inliers: int, matches: int, err: float) -> str:
+        o = self.options
+        if not ok:
+            return "PnP RANSAC found no consistent pose"
+        if inliers < o.min_inliers:
+            return f"{inliers} inliers < min_inliers {o.min_inliers}"
+        if inliers < o.min_inlier_ratio * matches:
+            return (
+                f"inlier ratio {inliers / matches:.2f} < min_inlier_ratio "
+                f"{o.min_inlier_ratio}"
+            )
+        if err > o.max_reprojection_error_px:
+            return (
+                f"mean reprojection error {err:.2f} px > "
+                f"max_reprojection_error_px {o.max_reprojection_error_px}"
+            )
+        return ""
+
+    def _finish(self, res: LocalizeResult) -> LocalizeResult:
+        """Adapt the budget scale to this frame's latency. Only the stages after
+        extraction scale with keypoints and candidates, so the scale drops only when
+        they take a real share (> 1/4) of an exceeded budget."""
+        budget = self.options.latency_budget_ms
+        total = res.timings_ms.get("total", 0.0)
+        tunable = total - res.timings_ms.get("extract", 0.0)
+        if total > budget and tunable > 0.25 * budget:
+            self._scale = max(0.25, self._scale * 0.8)
+        elif total < 0.7 * budget and self._scale < 1.0:
+            self._scale = min(1.0, self._scale / 0.8)
+        return res

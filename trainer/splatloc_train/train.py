@@ -1,0 +1,430 @@
+"""The mapping pipeline: dataset -> workspace, in resumable stages.
+
+Stages, each recorded in the workspace with the hash of the config that made it (so a
+re-run skips finished stages and redoes changed ones and everything after them):
+
+1. ``observe`` — per keyframe, one ALIKED pass gives the dense descriptor and score
+   maps; key points are back-projected from them, the maps are fused into the sparse
+   TSDF/feature volume, and the sparse keypoints' descriptors are kept for retrieval.
+   The fused surface is meshed and sampled.
+2. ``field`` — the hash-grid descriptor field is distilled on the surface samples.
+3. ``landmarks`` — saliency of the key points over the keyframes, greedy selection.
+4. ``keyframes`` — retrieval codebook, a global descriptor per keyframe, and the
+   landmarks each keyframe sees.
+
+Until the Gaussian trainer lands, the significance term ``Sig`` is the extractor's
+score at the spawning pixel (what the official code uses at test time).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import resource
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from splatloc_rt.retrieval import vlad
+
+from .codebook import learn_codebook
+from .data import Dataset, Sequence
+from .features.extractor import AlikedExtractor
+from .features.keypoints import KeypointConfig, select_keypoints
+from .field import DescriptorField, DistillConfig, FieldConfig, distill
+from .fusion import FeatureVolume, FusionConfig
+from .keyframes import select_keyframes, spawn_points, to_csr, visible_landmarks
+from .landmarks import SaliencyConfig, SelectionConfig, saliency, select_landmarks
+from .workspace import Workspace, atomic_path
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that decides what the trainer writes."""
+
+    extractor: str = "aliked-n16"
+    """Feature network: aliked-n16 (128-d) or aliked-t16 (64-d)."""
+    keyframe_step: int = 5
+    """Every k-th valid training frame is a keyframe (SplatLoc: 5)."""
+    key_score_threshold: float = 0.35
+    """ALIKED score above which a pixel spawns a key point (a landmark candidate).
+    SplatLoc's 0.005 is for SuperPoint's softmax; ALIKED's sigmoid map is on another
+    scale, and 0.35 keeps roughly the same share of pixels (see README, Mapping)."""
+    subsample: int = 64
+    """One in this many of the other valid pixels spawns a (non-key) point."""
+    retrieval_keypoints: int = 1024
+    """Sparse keypoints per keyframe whose descriptors form its global descriptor."""
+    codebook_size: int = 16
+    """Retrieval codebook centroids (the global descriptor has size x D values)."""
+    visibility_tolerance: float = 0.05
+    """A keyframe sees a landmark when its depth agrees within this (metres)."""
+    surface_samples: int = 300_000
+    """Points sampled on the fused surface to distill the field."""
+    fusion: FusionConfig = dataclasses.field(default_factory=FusionConfig)
+    field: FieldConfig = dataclasses.field(default_factory=FieldConfig)
+    distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
+    saliency: SaliencyConfig = dataclasses.field(default_factory=SaliencyConfig)
+    selection: SelectionConfig = dataclasses.field(default_factory=SelectionConfig)
+    seed: int = 0
+    """Seed of point subsampling, surface sampling and field initialisation."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+PRESETS: dict[str, TrainConfig] = {
+    # minutes on 2 CPU cores: a smaller table and fewer distillation epochs
+    "fast": TrainConfig(
+        surface_samples=150_000,
+        field=FieldConfig(log2_table_size=17),
+        distill=DistillConfig(epochs=8),
+    ),
+    "default": TrainConfig(),
+}
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far, in MB."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+@dataclass
+class _Run:
+    ws: Workspace
+    dataset: Dataset
+    config: TrainConfig
+    progress: bool
+    log: Callable[[str], None]
+    times: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    @property
+    def train(self) -> Sequence:
+        return self.dataset.train
+
+    def keyframes(self) -> np.ndarray:
+        return select_keyframes(self.train, self.config.keyframe_step)
+
+    def bar(self, it, **kw):
+        return tqdm(it, disable=not self.progress, **kw)
+
+
+def _stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
+    """Each stage's config includes everything upstream, so a change propagates."""
+    d = c.to_dict()
+    observe = {
+        k: d[k]
+        for k in (
+            "extractor",
+            "keyframe_step",
+            "key_score_threshold",
+            "subsample",
+            "retrieval_keypoints",
+            "surface_samples",
+            "fusion",
+            "seed",
+        )
+    }
+    return {
+        "observe": observe,
+        "field": {**observe, "field": d["field"], "distill": d["distill"]},
+        "landmarks": {
+            **observe,
+            "saliency": d["saliency"],
+            "selection": d["selection"],
+        },
+        "keyframes": {
+            **observe,
+            "saliency": d["saliency"],
+            "selection": d["selection"],
+            "codebook_size": c.codebook_size,
+            "visibility_tolerance": c.visibility_tolerance,
+        },
+    }
+
+
+def _observe(run: _Run) -> dict[str, Any]:
+    cfg, seq = run.config, run.train
+    rng = np.random.default_rng(cfg.seed)
+    extractor = AlikedExtractor.pretrained(
+        cfg.extractor, KeypointConfig(max_keypoints=cfg.retrieval_keypoints)
+    )
+    volume = FeatureVolume(extractor.dim, cfg.fusion)
+    kf = run.keyframes()
+    pts, local, local_off = [], [], [0]
+    with torch.inference_mode():
+        for i in run.bar(kf, desc="observe keyframes", unit="kf"):
+            f = seq[int(i)]
+            desc, score = extractor.dense(torch.from_numpy(f.rgb))
+            _, _, d_kp = select_keypoints(score, desc, extractor.config)
+            local.append(d_kp.numpy().astype(np.float16))
+            local_off.append(local_off[-1] + len(d_kp))
+            s = score[0, 0].numpy()
+            kp = spawn_points(
+                f.depth,
+                s,
+                f.T_wc,
+                seq.camera,
+                threshold=cfg.key_score_threshold,
+                subsample=cfg.subsample,
+                rng=rng,
+            )
+            pts.append((kp, np.full(len(kp.xyz), len(pts), np.int32)))
+            volume.integrate(
+                f.depth,
+                f.T_wc,
+                seq.camera,
+                desc[0].permute(1, 2, 0).numpy(),
+                f.rgb,
+            )
+    run.log(
+        f"fused {len(kf)} keyframes into {volume.num_blocks} blocks "
+        f"({volume.memory_bytes / 2**20:.0f} MB)"
+    )
+    surface = volume.extract_surface()
+    samples = volume.sample_surface(cfg.surface_samples, rng, surface)
+    files = [
+        run.ws.save_arrays(
+            "keypoints",
+            xyz=np.concatenate([p.xyz for p, _ in pts]),
+            score=np.concatenate([p.score for p, _ in pts]),
+            is_key=np.concatenate([p.is_key for p, _ in pts]),
+            uv=np.concatenate([p.uv for p, _ in pts]),
+            keyframe=np.concatenate([k for _, k in pts]),
+        ),
+        run.ws.save_arrays(
+            "surface",
+            vertices=surface.vertices.astype(np.float32),
+            faces=surface.faces.astype(np.int32),
+            normals=surface.normals,
+            descriptors=surface.descriptors.astype(np.float16),
+            colors=surface.colors,
+            valid=surface.valid,
+        ),
+        run.ws.save_arrays(
+            "samples",
+            points=samples.points.astype(np.float32),
+            descriptors=samples.descriptors.astype(np.float16),
+        ),
+        run.ws.save_arrays(
+            "observations",
+            keyframe_index=kf.astype(np.int64),
+            local_descriptors=np.concatenate(local),
+            local_offsets=np.asarray(local_off, np.int64),
+        ),
+    ]
+    n_key = int(sum(p.is_key.sum() for p, _ in pts))
+    return {
+        "files": files,
+        "keyframes": len(kf),
+        "points": int(sum(len(p.xyz) for p, _ in pts)),
+        "key_points": n_key,
+        "surface_vertices": len(surface.vertices),
+        "surface_area_m2": surface.area,
+        "surface_samples": len(samples.points),
+        "volume_mb": volume.memory_bytes / 2**20,
+    }
+
+
+def scene_box(points: np.ndarray, margin: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned box around the mapped points, grown by ``margin`` metres."""
+    p = np.asarray(points, np.float64)
+    return p.min(0) - margin, p.max(0) + margin
+
+
+def _field(run: _Run) -> dict[str, Any]:
+    cfg = run.config
+    s = run.ws.load_arrays("samples")
+    surf = run.ws.load_arrays("surface")
+    lo, hi = scene_box(surf["vertices"])
+    net = DescriptorField(lo, hi, s["descriptors"].shape[1], cfg.field, seed=cfg.seed)
+    res = distill(
+        net, s["points"], s["descriptors"].astype(np.float32), cfg.distill, run.progress
+    )
+    run.log(
+        f"field: held-out cosine {res.holdout_cosine:.4f} "
+        f"(p10 {res.holdout_cosine_p10:.4f}) after {len(res.epoch_loss)} epochs"
+    )
+    with atomic_path(run.ws.path("field.pt")) as tmp:
+        torch.save(
+            {
+                "state_dict": net.state_dict(),
+                "box_min": lo,
+                "box_max": hi,
+                "descriptor_dim": net.descriptor_dim,
+                "config": dataclasses.asdict(cfg.field),
+            },
+            tmp,
+        )
+    return {
+        "files": ["field.pt"],
+        "holdout_cosine": res.holdout_cosine,
+        "holdout_cosine_p10": res.holdout_cosine_p10,
+        "grid_params": net.num_grid_params,
+        "epoch_loss": list(res.epoch_loss),
+    }
+
+
+def load_field(ws: Workspace) -> DescriptorField:
+    """The distilled descriptor field of a workspace, ready for evaluation."""
+    ws.stage_record("field")
+    blob = torch.load(ws.path("field.pt"), weights_only=False)
+    net = DescriptorField(
+        blob["box_min"],
+        blob["box_max"],
+        blob["descriptor_dim"],
+        FieldConfig(**blob["config"]),
+    )
+    net.load_state_dict(blob["state_dict"])
+    return net.eval()
+
+
+def _keyframe_depths(run: _Run, kf: np.ndarray) -> np.ndarray:
+    return np.stack(
+        [run.train[int(i)].depth for i in run.bar(kf, desc="load depth", unit="kf")]
+    )
+
+
+def _landmarks(run: _Run) -> dict[str, Any]:
+    cfg = run.config
+    kp = run.ws.load_arrays("keypoints")
+    kf = run.ws.load_arrays("observations")["keyframe_index"]
+    cand = np.flatnonzero(kp["is_key"])
+    if len(cand) == 0:
+        raise ValueError(
+            "no key points: lower key_score_threshold (no pixel scored above "
+            f"{cfg.key_score_threshold})"
+        )
+    depths = _keyframe_depths(run, kf)
+    sal = saliency(
+        kp["xyz"][cand],
+        np.clip(kp["score"][cand], 0.0, 1.0),
+        run.train.T_wc[kf],
+        run.train.camera,
+        depths,
+        cfg.saliency,
+    )
+    sel = select_landmarks(kp["xyz"][cand], sal.total, cfg.selection)
+    ids = cand[sel.indices]
+    files = [
+        run.ws.save_arrays(
+            "landmarks",
+            point_index=ids.astype(np.int64),
+            xyz=kp["xyz"][ids],
+            saliency=sal.total[sel.indices].astype(np.float32),
+            score=kp["score"][ids],
+            n_views=sal.n_views[sel.indices],
+        )
+    ]
+    run.log(
+        f"selected {len(ids)} landmarks from {len(cand)} key points in "
+        f"{len(sel.radii)} passes (first radius {sel.radii[0]:.3f} m)"
+    )
+    return {
+        "files": files,
+        "landmarks": len(ids),
+        "candidates": len(cand),
+        "passes": len(sel.radii),
+        "mean_saliency": float(sal.total[sel.indices].mean()),
+    }
+
+
+def _keyframes(run: _Run) -> dict[str, Any]:
+    cfg = run.config
+    obs = run.ws.load_arrays("observations")
+    lm = run.ws.load_arrays("landmarks")
+    kf = obs["keyframe_index"]
+    local = obs["local_descriptors"].astype(np.float32)
+    off = obs["local_offsets"]
+    codebook = learn_codebook(local, min(cfg.codebook_size, len(local)), seed=cfg.seed)
+    glob = np.stack(
+        [vlad(local[off[k] : off[k + 1]], codebook) for k in range(len(kf))]
+    )
+    seen = [
+        visible_landmarks(
+            lm["xyz"],
+            run.train.T_wc[i],
+            run.train.camera,
+            run.train[int(i)].depth,
+            cfg.visibility_tolerance,
+        )
+        for i in run.bar(kf, desc="keyframe visibility", unit="kf")
+    ]
+    offsets, indices = to_csr(seen)
+    cam = run.train.camera
+    files = [
+        run.ws.save_arrays(
+            "keyframes",
+            names=np.array([run.train.names[i] for i in kf]),
+            T_wc=run.train.T_wc[kf],
+            intrinsics=np.array([cam.fx, cam.fy, cam.cx, cam.cy]),
+            size=np.array([cam.width, cam.height]),
+            global_descriptors=glob.astype(np.float16),
+            codebook=codebook,
+            visible_offsets=offsets,
+            visible_indices=indices,
+        )
+    ]
+    counts = np.diff(offsets.astype(np.int64))
+    return {
+        "files": files,
+        "keyframes": len(kf),
+        "global_dim": int(glob.shape[1]),
+        "visible_per_keyframe_median": float(np.median(counts)),
+    }
+
+
+STAGES: dict[str, Callable[[_Run], dict[str, Any]]] = {
+    "observe": _observe,
+    "field": _field,
+    "landmarks": _landmarks,
+    "keyframes": _keyframes,
+}
+
+
+def train(
+    dataset: Dataset,
+    workspace: Path | str,
+    config: TrainConfig | None = None,
+    *,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run (or resume) every stage into ``workspace``; returns the summary."""
+    cfg = config or TrainConfig()
+    ws = Workspace.create(
+        workspace,
+        {"dataset": str(dataset.root), "format": dataset.format},
+    )
+    run = _Run(ws, dataset, cfg, progress, log)
+    configs = _stage_configs(cfg)
+    summary: dict[str, Any] = {"stages": {}}
+    with open(ws.path("train.log"), "a") as logfile:
+
+        def tee(msg: str) -> None:
+            logfile.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {msg}\n")
+            logfile.flush()
+            log(msg)
+
+        run.log = tee
+        for name, fn in STAGES.items():
+            if ws.stage_done(name, configs[name]):
+                tee(f"[{name}] up to date, skipped")
+                summary["stages"][name] = ws.stage_record(name)
+                continue
+            tee(f"[{name}] running")
+            t0 = time.perf_counter()
+            rec = fn(run)
+            rec["seconds"] = time.perf_counter() - t0
+            rec["peak_rss_mb"] = peak_rss_mb()
+            files = rec.pop("files")
+            ws.mark_done(name, configs[name], files, **rec)
+            summary["stages"][name] = ws.stage_record(name)
+            tee(f"[{name}] done in {rec['seconds']:.1f} s")
+    summary["peak_rss_mb"] = peak_rss_mb()
+    ws.save_json("metrics", summary)
+    return summary
