@@ -541,7 +541,8 @@ def _band_block_keys(
     depth, R_wc, t_wc, fx, fy, cx, cy, block_m, trunc, step, max_depth
 ):  # pragma: no cover - numba
     """Packed keys of the blocks met by each valid pixel's ray inside the band
-    z in [d - trunc, d + trunc] (sampled every ``step`` metres; duplicates kept).
+    z in [d - trunc, d + trunc] (sampled every ``step`` metres; repeats across
+    pixels are left to ``np.unique``).
 
     A voxel centre lies >= half a voxel inside its block and within half a pixel
     footprint of a ray, so steps of half a voxel cannot skip a block a band voxel
@@ -556,6 +557,7 @@ def _band_block_keys(
         if d <= 0 or d > max_depth:
             continue
         rx, ry = (u - cx) / fx, (v - cy) / fy
+        prev = np.int64(-1)
         for s in range(ns):
             z = d - trunc + s * step
             if z <= 0:
@@ -566,7 +568,9 @@ def _band_block_keys(
                 w = R_wc[a, 0] * xc + R_wc[a, 1] * yc + R_wc[a, 2] * z + t_wc[a]
                 b = np.int64(np.floor(w / block_m)) + _KEY_OFFSET
                 key = (key << _KEY_BITS) | b
-            keys[p, s] = key
+            if key != prev:  # consecutive samples mostly share a block
+                keys[p, s] = key
+                prev = key
     flat = keys.ravel()
     return flat[flat >= 0]
 
