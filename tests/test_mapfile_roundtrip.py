@@ -19,6 +19,7 @@ from splatloc_export.pack import (
     write_map,
 )
 from splatloc_export.quantize import quantize_descriptors, quantize_positions
+from splatloc_rt.geometry import is_rigid, make_pose, quat_wxyz_to_matrix
 from splatloc_rt.inspect_cli import main as inspect_main
 from splatloc_rt.mapfile import Keyframes, MapFile, MapFormatError, Scene
 from splatloc_rt.schema import (
@@ -29,6 +30,7 @@ from splatloc_rt.schema import (
     TRAILER_MAGIC,
     crc32,
 )
+from splatloc_rt.schema.sections import _rigid
 
 
 @pytest.fixture(scope="module")
@@ -244,6 +246,22 @@ def test_section_types_reject_bad_fields(small):
             )
         )
     assert isinstance(k, Keyframes)
+
+
+def test_batched_rigid_check_matches_geometry_is_rigid():
+    rng = np.random.default_rng(9)
+    q = rng.standard_normal((600, 4))
+    T = make_pose(
+        quat_wxyz_to_matrix(q / np.linalg.norm(q, axis=1, keepdims=True)),
+        rng.normal(size=(600, 3)),
+    )
+    T[::3, :3, :3] += rng.normal(size=(200, 3, 3)) * 10 ** rng.uniform(
+        -8, -4, (200, 1, 1)
+    )
+    T[1::7, 3, 2] += 10 ** rng.uniform(-8, -4, len(T[1::7]))
+    expected = [is_rigid(t) for t in T]
+    assert 100 < sum(expected) < 600
+    np.testing.assert_array_equal(_rigid(T), expected)
 
 
 # ------------------------------------------------------------------ reader errors

@@ -70,6 +70,8 @@ def _arrays(section) -> list[tuple[str, int]]:
             out.append((f.name, v.nbytes))
         elif isinstance(v, memoryview | bytes):
             out.append((f.name, len(v)))
+        elif isinstance(v, tuple):  # keyframe names: UTF-8 blob + uint32 offsets
+            out.append((f.name, sum(len(s.encode()) for s in v) + 4 * (len(v) + 1)))
     return out
 
 

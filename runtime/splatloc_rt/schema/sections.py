@@ -17,7 +17,6 @@ from typing import Literal
 import numpy as np
 
 from ..camera import Camera
-from ..geometry import is_rigid
 
 FRAME_NOTE = (
     "World frame in metres; OpenCV camera axes (x right, y down, z forward); "
@@ -122,6 +121,18 @@ def check_csr(offsets: np.ndarray, total: int, name: str) -> None:
         raise ValueError(
             f"{name} ends at {int(offsets[-1])}, but the list holds {total} entries"
         )
+
+
+def _rigid(T: np.ndarray, atol: float = 1e-6) -> np.ndarray:
+    """Batched form of :func:`splatloc_rt.geometry.is_rigid` (same rule and
+    tolerance) for (K, 4, 4) poses: one pose at a time costs 0.2 ms, which dominated
+    opening a map of hundreds of keyframes."""
+    R = T[:, :3, :3]
+    with np.errstate(over="ignore", invalid="ignore"):  # huge finite values -> False
+        ortho = np.isclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=atol).all((1, 2))
+        det = np.abs(np.linalg.det(R) - 1.0) < atol
+    bottom = np.isclose(T[:, 3], [0.0, 0.0, 0.0, 1.0], atol=atol).all(1)
+    return ortho & det & bottom
 
 
 def _set(obj, name: str, value) -> None:
@@ -379,10 +390,9 @@ class Keyframes:
         T = _floats(
             self.camera_to_world, "Keyframes.camera_to_world", (k, 4, 4), (np.float64,)
         )
-        with np.errstate(over="ignore", invalid="ignore"):  # huge finite values
-            rigid = [is_rigid(t) for t in T]  # K is small; is_rigid is the one rule
-        if not all(rigid):
-            i = rigid.index(False)
+        rigid = _rigid(T)
+        if not rigid.all():
+            i = int(np.argmin(rigid))
             raise ValueError(
                 f"Keyframes.camera_to_world[{i}] ({names[i]!r}) is not rigid "
                 "(orthonormal rotation with det +1, last row 0 0 0 1)"
