@@ -235,8 +235,9 @@ class DistillConfig:
     """Adam learning rate for grid and MLP."""
     batch_size: int = 4096
     """Surface samples per step (official: 256 on a GPU)."""
-    epochs: int = 20
-    """Passes over the training samples (official: 41)."""
+    epochs: int = 10
+    """Passes over the training samples (official: 41; on the generated room the
+    held-out cosine is 0.925 after 1 and 0.987 after 10)."""
     betas: tuple[float, float] = (0.9, 0.99)
     """Adam betas."""
     grid_eps: float = 1e-15
