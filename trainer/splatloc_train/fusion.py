@@ -322,9 +322,8 @@ class FeatureVolume:
         bs = self.config.block_size
         b = np.floor_divide(g, bs)
         loc = g - b * bs
-        return self._lookup(_pack_keys(b)), (loc[:, 0] * bs + loc[:, 1]) * bs + loc[
-            :, 2
-        ]
+        lin = (loc[:, 0] * bs + loc[:, 1]) * bs + loc[:, 2]
+        return self._lookup(_pack_keys(b)), lin
 
     def interpolate(
         self, points: np.ndarray, chunk: int = 65536
