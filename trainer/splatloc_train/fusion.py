@@ -8,8 +8,9 @@ them to [0, 255] (zeroing every negative component of a unit descriptor). Here:
   the hash map (vectorised ``searchsorted`` lookups, no Python loop per block).
 - Each block holds TSDF and weight per voxel. Descriptor and colour live in a second
   pool of *feature slots*, given only to voxels that were ever within the truncation
-  band (|sdf| <= trunc), which is where the surface is. This is ~3.5x less memory than
-  giving every voxel of a block a descriptor (measured on a plane, see the tests).
+  band (|sdf| <= trunc), which is where the surface is. On the generated ``room``
+  (60 keyframes, 128-D ALIKED) that is 260 MB, 6.0 MB per observed m^2, against
+  ~855 MB with a descriptor in every block voxel and ~2.5 GB for a dense volume.
 - Descriptors are a weighted running average, never clamped; they are re-normalised
   only where they are read (at surface points).
 
