@@ -9,6 +9,8 @@ only as a map that passes every invariant the runtime relies on.
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 import pytest
 from mapfile_synth import synthetic_contents
@@ -38,10 +40,16 @@ def maps() -> list[tuple[dict[str, bytes], bytes]]:
     return out
 
 
+_EXTREMES = [
+    struct.pack("<I", v) for v in (0, 1, 2, 3, 0x7FFFFFFF, 0x80000000, 0xFFFFFFFF)
+] + [struct.pack("<f", v) for v in (np.nan, np.inf, -1.0, 1e38)]
+
+
 def _mutate(rng: np.random.Generator, data: bytes, other: bytes) -> bytes:
-    """One random truncation, bit flip, overwrite, insertion, deletion or splice."""
+    """One random truncation, bit flip, overwrite, insertion, deletion, splice, or an
+    extreme 32-bit value written over an aligned word (counts, offsets, lengths)."""
     n = len(data)
-    kind = rng.integers(7)
+    kind = rng.integers(8)
     a = int(rng.integers(n))
     b = min(n, a + int(rng.integers(1, 64)))
     if kind == 0:  # truncate
@@ -57,6 +65,10 @@ def _mutate(rng: np.random.Generator, data: bytes, other: bytes) -> bytes:
         return data[:a] + rng.bytes(int(rng.integers(1, 32))) + data[a:]
     if kind == 4:  # delete a range
         return data[:a] + data[b:]
+    if kind == 7:
+        at = 4 * int(rng.integers(max(1, n // 4)))
+        word = _EXTREMES[int(rng.integers(len(_EXTREMES)))]
+        return data[:at] + word + data[at + 4 :]
     c = int(rng.integers(len(other)))
     piece = other[c : c + (b - a)]
     if kind == 5:  # splice a range of another map over this one

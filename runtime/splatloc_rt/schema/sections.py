@@ -28,6 +28,7 @@ QUANT_LEVELS = 65535
 """Largest quantized position value per axis (uint16)."""
 
 _SHA256 = re.compile(r"[0-9a-f]{64}")
+_MAX_SCALE = float(np.finfo(np.float32).max) / 127
 
 
 def _shape(a: np.ndarray, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -59,13 +60,13 @@ def _floats(value, name: str, shape: tuple, dtypes=(np.float32,)) -> np.ndarray:
     return a
 
 
-def _ints(value, name: str, shape: tuple, dtype=np.uint32, upper=None) -> np.ndarray:
-    """``value`` as an integer array of ``dtype`` with values in [0, upper)."""
+def _ints(value, name: str, shape: tuple) -> np.ndarray:
+    """``value`` as a uint32 array of ``shape``, refusing values it cannot hold."""
     a = np.asarray(value)
     if a.dtype.kind not in "iu":
         raise ValueError(f"{name} must be an integer array, got dtype {a.dtype}")
     _shape(a, name, shape)
-    limit = int(np.iinfo(dtype).max) + 1 if upper is None else int(upper)
+    limit = 2**32
     if a.size:
         lo, hi = int(a.min()), int(a.max())
         if lo < 0 or hi >= limit:
@@ -73,10 +74,10 @@ def _ints(value, name: str, shape: tuple, dtype=np.uint32, upper=None) -> np.nda
             raise ValueError(
                 f"{name} holds {bad}, outside the valid range [0, {limit})"
             )
-    return a.astype(dtype, copy=False)
+    return a.astype(np.uint32, copy=False)
 
 
-def _positive_int(value, name: str, minimum: int = 1) -> int:
+def _uint(value, name: str, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise ValueError(f"{name} must be an integer, got {value!r}")
     if not minimum <= int(value) < 2**32:
@@ -191,10 +192,12 @@ class Landmarks:
             raise ValueError("Landmarks.positions_q holds no landmarks; need >= 1")
         origin = _floats(self.origin, "Landmarks.origin", (3,), (np.float64,))
         step = _floats(self.step, "Landmarks.step", (3,), (np.float64,))
-        if np.any(step <= 0) or not np.all(np.isfinite(origin + QUANT_LEVELS * step)):
+        with np.errstate(over="ignore"):  # a huge step makes the grid end infinite
+            end = origin + QUANT_LEVELS * step
+            bound = 0.5 * float(np.linalg.norm(step)) * (1 + 1e-9)
+        if np.any(step <= 0) or not np.all(np.isfinite(end)):
             raise ValueError(f"Landmarks.step {step} must be > 0 with a finite grid")
         err = float(self.max_error)
-        bound = 0.5 * float(np.linalg.norm(step)) * (1 + 1e-9)
         if not 0 <= err <= bound:
             raise ValueError(
                 f"Landmarks.max_error {err!r} must be in [0, {bound:.3g}] "
@@ -236,8 +239,11 @@ class BakedDescriptors:
             if self.scales is None:
                 raise ValueError("BakedDescriptors.scales are required for int8 values")
             s = _floats(self.scales, "BakedDescriptors.scales", (len(v),))
-            if np.any(s < 0):
-                raise ValueError("BakedDescriptors.scales must be >= 0")
+            if np.any(s < 0) or np.any(s > _MAX_SCALE):
+                raise ValueError(
+                    f"BakedDescriptors.scales must be in [0, {_MAX_SCALE:.3g}] so that "
+                    "127 * scale stays a finite float32"
+                )
             _set(self, "scales", s)
         else:
             v = _floats(
@@ -289,11 +295,11 @@ class DecoderGraph:
 
     def __post_init__(self) -> None:
         _model(self.model, "DecoderGraph.model")
-        _positive_int(self.dim, "DecoderGraph.dim")
+        _uint(self.dim, "DecoderGraph.dim")
         _text(self.input_name, "DecoderGraph.input_name")
         _text(self.output_name, "DecoderGraph.output_name")
-        _positive_int(self.opset, "DecoderGraph.opset")
-        _positive_int(self.max_batch, "DecoderGraph.max_batch", minimum=0)
+        _uint(self.opset, "DecoderGraph.opset")
+        _uint(self.max_batch, "DecoderGraph.max_batch", minimum=0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -334,14 +340,14 @@ class ExtractorGraph:
         _model(self.model, "ExtractorGraph.model")
         _text(self.model_name, "ExtractorGraph.model_name")
         _sha256(self.weights_sha256, "ExtractorGraph.weights_sha256")
-        w = _positive_int(self.input_width, "ExtractorGraph.input_width", minimum=0)
-        h = _positive_int(self.input_height, "ExtractorGraph.input_height", minimum=0)
+        w = _uint(self.input_width, "ExtractorGraph.input_width", minimum=0)
+        h = _uint(self.input_height, "ExtractorGraph.input_height", minimum=0)
         if (w == 0) != (h == 0):
             raise ValueError(
                 "ExtractorGraph input_width and input_height: both 0 or both > 0"
             )
-        _positive_int(self.max_keypoints, "ExtractorGraph.max_keypoints")
-        _positive_int(self.descriptor_dim, "ExtractorGraph.descriptor_dim")
+        _uint(self.max_keypoints, "ExtractorGraph.max_keypoints")
+        _uint(self.descriptor_dim, "ExtractorGraph.descriptor_dim")
         if self.pixel_type not in PIXEL_TYPES:
             raise ValueError(f"ExtractorGraph.pixel_type must be one of {PIXEL_TYPES}")
         if self.channel_order not in CHANNEL_ORDERS:
@@ -354,7 +360,7 @@ class ExtractorGraph:
             _text(n, "ExtractorGraph input/output names")
         if len(set(names)) != len(names):
             raise ValueError(f"ExtractorGraph input/output names must differ: {names}")
-        _positive_int(self.opset, "ExtractorGraph.opset")
+        _uint(self.opset, "ExtractorGraph.opset")
 
 
 PIXEL_TYPES = ("uint8", "float32")
@@ -476,9 +482,9 @@ class Budgets:
     """Resident memory target in MiB."""
 
     def __post_init__(self) -> None:
-        _positive_int(self.max_keypoints, "Budgets.max_keypoints")
-        _positive_int(self.max_candidates, "Budgets.max_candidates")
-        _positive_int(self.retrieval_top_k, "Budgets.retrieval_top_k")
+        _uint(self.max_keypoints, "Budgets.max_keypoints")
+        _uint(self.max_candidates, "Budgets.max_candidates")
+        _uint(self.retrieval_top_k, "Budgets.retrieval_top_k")
         _set(self, "latency_ms", _positive_float(self.latency_ms, "Budgets.latency_ms"))
         _set(self, "memory_mb", _positive_float(self.memory_mb, "Budgets.memory_mb"))
 
