@@ -198,7 +198,7 @@ def test_arrays_are_read_only_zero_copy_views(tmp_path, contents):
         (lambda c: {"descriptors": c.descriptors[:, :8]}, "D=8"),
         (lambda c: {"descriptors": c.descriptors * np.inf}, "descriptors"),
         (lambda c: {"descriptors": None, "decoder": None}, "needs baked"),
-        (lambda c: {"decoder": "model.onnx"}, "DecoderGraph"),
+        (lambda c: {"decoder": "model.onnx"}, "decoder must be a DecoderGraph"),
         (
             lambda c: {
                 "keyframes": dataclasses.replace(

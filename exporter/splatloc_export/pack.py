@@ -93,6 +93,22 @@ class MapContents:
     decoder: DecoderGraph | None = None
     """Descriptor-field decoder graph, or None (baked descriptors only)."""
 
+    def __post_init__(self) -> None:
+        for name, cls in [
+            ("scene", Scene),
+            ("extractor", ExtractorGraph),
+            ("keyframes", Keyframes),
+            ("retrieval", Retrieval),
+            ("provenance", Provenance),
+            ("budgets", Budgets),
+            ("decoder", DecoderGraph),
+        ]:
+            value = getattr(self, name)
+            if not (isinstance(value, cls) or (name == "decoder" and value is None)):
+                raise ValueError(
+                    f"MapContents.{name} must be a {cls.__name__}, got {type(value)}"
+                )
+
 
 @dataclass(frozen=True)
 class PackOptions:
@@ -114,12 +130,6 @@ class PackOptions:
                 "PackOptions.global_precision must be 'fp32' or 'fp16', "
                 f"got {self.global_precision!r}"
             )
-
-
-def _require(value, cls: type, name: str, optional: bool = False) -> None:
-    if (value is None and optional) or isinstance(value, cls):
-        return
-    raise ValueError(f"MapContents.{name} must be a {cls.__name__}, got {type(value)}")
 
 
 def _landmarks(c: MapContents) -> Landmarks:
@@ -329,16 +339,6 @@ def encode_sections(
     if not isinstance(contents, MapContents):
         raise ValueError(f"contents must be a MapContents, got {type(contents)}")
     c = contents
-    for name, cls, opt in [
-        ("scene", Scene, False),
-        ("extractor", ExtractorGraph, False),
-        ("keyframes", Keyframes, False),
-        ("retrieval", Retrieval, False),
-        ("provenance", Provenance, False),
-        ("budgets", Budgets, False),
-        ("decoder", DecoderGraph, True),
-    ]:
-        _require(getattr(c, name), cls, name, opt)
     lm = _landmarks(c)
     baked = None
     if c.descriptors is not None:
