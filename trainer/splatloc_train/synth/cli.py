@@ -1,0 +1,99 @@
+"""``splatloc-synth OUT --preset room --seed 0``: write a synthetic RGB-D scene."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .presets import PRESETS
+from .sensor import DEPTH_NOISE
+from .trajectory import OVERLAPS
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--size must look like 640x480, got {text!r}"
+        ) from None
+    if w < 16 or h < 16:
+        raise argparse.ArgumentTypeError(f"--size must be at least 16x16, got {text!r}")
+    return w, h
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="splatloc-synth",
+        description="Render a synthetic indoor RGB-D scene (train and test sequences "
+        "with exact poses and depth) in the Semantic-NeRF Replica layout plus "
+        "meta.json, readable by splatloc_train.data.open_dataset.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("out", help="output folder (created; replaced if it is a scene)")
+    p.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default="room",
+        help="tiny: 320x240, ~25 frames/sequence, for tests; room: one furnished "
+        "room, 640x480, 300 train + 150 test frames; apartment: three rooms "
+        "joined by doorways",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of every random choice")
+    p.add_argument(
+        "--depth-noise",
+        choices=DEPTH_NOISE,
+        default="none",
+        help="none: exact depth (Replica); kinect: structured-light noise, "
+        "quantisation and holes (12-Scenes/7-Scenes-like)",
+    )
+    p.add_argument(
+        "--size",
+        type=_size,
+        default=None,
+        metavar="WxH",
+        help="image size; the Replica intrinsics are scaled to it (default: preset's)",
+    )
+    p.add_argument(
+        "--overlap",
+        choices=OVERLAPS,
+        default=None,
+        help="how close the test path stays to the training path: high (within "
+        "0.5 m, same view directions), replica (independent path through the same "
+        "space), low (away from it, other heights, dimmer light); default: preset's",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    from .generate import generate
+
+    try:
+        s = generate(
+            args.out,
+            args.preset,
+            args.seed,
+            depth_noise=args.depth_noise,
+            size=args.size,
+            overlap=args.overlap,
+            progress=not args.quiet,
+        )
+    except (ValueError, FileExistsError, RuntimeError) as e:
+        print(f"splatloc-synth: error: {e}", file=sys.stderr)
+        return 2
+    w, h = s["size"]
+    frames = ", ".join(f"{k} {v}" for k, v in s["frames"].items())
+    print(
+        f"wrote {s['path']}: preset {s['preset']}, seed {s['seed']}, {w}x{h}, "
+        f"frames per sequence: {frames}\n"
+        f"  {s['seconds_per_frame'] * 1000:.0f} ms per frame, {s['total_s']:.1f} s in "
+        f"total (scene + paths + coverage {s['setup_s']:.1f} s); median test "
+        f"coverage {s['test_coverage_median']}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
