@@ -99,3 +99,22 @@ def test_deform_conv_fractional_offset_interpolates():
 def test_unknown_variant():
     with pytest.raises(ValueError, match="name must be one of"):
         Aliked("aliked-n32")
+
+
+def test_extractor_descriptors_equal_dense_map_sampling(net):
+    # The query path never builds the full map; it must still give the dense map's
+    # descriptors (one space for map and query) and the same keypoints.
+    from splatloc_train.features.extractor import AlikedExtractor
+    from splatloc_train.features.keypoints import KeypointConfig, select_keypoints
+
+    g = torch.Generator().manual_seed(3)
+    image = (torch.rand(90, 130, 3, generator=g) * 255).to(torch.uint8)
+    ex = AlikedExtractor(net, KeypointConfig(max_keypoints=300))
+    with torch.inference_mode():
+        kpts, scores, desc = ex(image)
+        dense, score = ex.dense(image)
+        want = select_keypoints(score, dense, ex.config)
+    assert len(kpts) == 300
+    torch.testing.assert_close(kpts, want[0], atol=0, rtol=0)
+    torch.testing.assert_close(scores, want[1], atol=0, rtol=0)
+    torch.testing.assert_close(desc, want[2], atol=1e-5, rtol=0)

@@ -11,11 +11,13 @@ so neither torchvision nor an ONNX ``DeformConv`` op is needed.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .keypoints import bilinear, bilinear_sample
 from .weights import load_state_dict
 
 PAD_MULTIPLE = 32
@@ -178,7 +180,8 @@ class Aliked(nn.Module):
         model.load_state_dict(state, strict=True)
         return model.eval().requires_grad_(False)
 
-    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def encode(self, image: torch.Tensor) -> Encoded:
+        """Encoder and per-scale projections of float RGB [B, 3, H, W] in [0, 1]."""
         h, w = image.shape[-2:]
         pad_h, pad_w = (-h) % PAD_MULTIPLE, (-w) % PAD_MULTIPLE
         top, left = pad_h // 2, pad_w // 2
@@ -189,17 +192,83 @@ class Aliked(nn.Module):
         x2 = self.block2(F.avg_pool2d(x1, 2))
         x3 = self.block3(F.avg_pool2d(x2, 4))
         x4 = self.block4(F.avg_pool2d(x3, 4))
-        size = x1.shape[-2:]
-        feats = [F.selu(self.conv1(x1))]
-        for conv, xi in ((self.conv2, x2), (self.conv3, x3), (self.conv4, x4)):
-            up = F.interpolate(
-                F.selu(conv(xi)), size=size, mode="bilinear", align_corners=True
-            )
-            feats.append(up)
-        x1234 = torch.cat(feats, dim=1)
-        score = torch.sigmoid(self.score_head(x1234))
-        desc = F.normalize(x1234, p=2.0, dim=1)
-        return (
-            desc[..., top : top + h, left : left + w],
-            score[..., top : top + h, left : left + w],
+        convs = (self.conv1, self.conv2, self.conv3, self.conv4)
+        maps = tuple(
+            F.selu(c(xi)) for c, xi in zip(convs, (x1, x2, x3, x4), strict=True)
         )
+        return Encoded(maps, top, left, int(h), int(w))
+
+    def score_map(self, enc: Encoded) -> torch.Tensor:
+        """Score map [B, 1, H, W] in (0, 1).
+
+        The head's first layer is a 1x1 conv of the concatenated scales; being linear,
+        it commutes with the bilinear upsampling, so each scale is projected to 8
+        channels before it is upsampled (same maths, 1/4 of the full-size traffic).
+        """
+        weight, q = self.score_head[0].weight, self.dim // 4
+        full = enc.maps[0].shape[-2:]
+        x = F.conv2d(enc.maps[0], weight[:, :q])
+        for i, m in enumerate(enc.maps[1:], start=1):
+            x = x + _upsample(F.conv2d(m, weight[:, i * q : (i + 1) * q]), full)
+        return enc.crop(torch.sigmoid(self.score_head[1:](x)))
+
+    def descriptor_map(self, enc: Encoded) -> torch.Tensor:
+        """Dense descriptor map [B, dim, H, W], unit L2 norm per pixel."""
+        full = enc.maps[0].shape[-2:]
+        maps = [enc.maps[0], *(_upsample(m, full) for m in enc.maps[1:])]
+        return enc.crop(F.normalize(torch.cat(maps, dim=1), p=2.0, dim=1))
+
+    def describe(self, enc: Encoded, xy: torch.Tensor) -> torch.Tensor:
+        """Descriptors [N, dim] at points ``xy`` [N, 2] of image 0: equal to
+        bilinear sampling of :meth:`descriptor_map` followed by re-normalisation,
+        but computed at the 4 pixels around each point only, never at full size.
+        """
+        full_h, full_w = enc.maps[0].shape[-2:]
+
+        def at_pixels(yi: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
+            yi, xi = yi + enc.top, xi + enc.left
+            first = enc.maps[0].reshape(self.dim // 4, -1)  # batch 1
+            parts = [first.index_select(1, yi * full_w + xi).t()]
+            for m in enc.maps[1:]:
+                h, w = m.shape[-2:]
+                # align_corners=True upsampling reads source pixel p * (n-1)/(N-1).
+                src = torch.stack(
+                    (xi * ((w - 1) / (full_w - 1)), yi * ((h - 1) / (full_h - 1))),
+                    dim=1,
+                )
+                parts.append(bilinear_sample(m, src.to(m.dtype)))
+            return F.normalize(torch.cat(parts, dim=1), p=2.0, dim=1)
+
+        d = bilinear(at_pixels, xy, enc.height, enc.width)
+        return F.normalize(d, p=2.0, dim=1)
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Dense maps of float RGB [B, 3, H, W] in [0, 1]: descriptors
+        [B, dim, H, W] and scores [B, 1, H, W]."""
+        enc = self.encode(image)
+        return self.descriptor_map(enc), self.score_map(enc)
+
+
+class Encoded(NamedTuple):
+    """Per-scale projected maps of the padded image, and where the image lies in it."""
+
+    maps: tuple[torch.Tensor, ...]
+    """[B, dim/4, H/s, W/s] for s = 1, 2, 8, 32 (padded size)."""
+    top: int
+    """Padding rows above the image."""
+    left: int
+    """Padding columns left of the image."""
+    height: int
+    """Image height."""
+    width: int
+    """Image width."""
+
+    def crop(self, x: torch.Tensor) -> torch.Tensor:
+        """The image's part of a full-resolution padded map."""
+        return x[
+            ..., self.top : self.top + self.height, self.left : self.left + self.width
+        ]
+
+
+def _upsample(x: torch.Tensor, size) -> torch.Tensor:
+    return F.interpolate(x, size=size, mode="bilinear", align_corners=True)

@@ -13,11 +13,12 @@ from torch import nn
 from splatloc_rt.extract import Features, check_rgb
 
 from .aliked import Aliked
-from .keypoints import KeypointConfig, select_keypoints
+from .keypoints import KeypointConfig, detect
 
 
 class AlikedExtractor(nn.Module):
-    """ALIKED dense maps followed by :func:`.keypoints.select_keypoints`."""
+    """ALIKED score map, :func:`.keypoints.detect`, and descriptors of the dense map
+    at the keypoints (:meth:`.aliked.Aliked.describe`, never the full map)."""
 
     def __init__(self, net: Aliked, config: KeypointConfig | None = None) -> None:
         super().__init__()
@@ -40,15 +41,19 @@ class AlikedExtractor(nn.Module):
     def dense(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Dense maps of a uint8 [H, W, 3] RGB tensor: descriptors [1, D, H, W] (unit
         norm) and scores [1, 1, H, W]."""
-        x = image.permute(2, 0, 1)[None].to(torch.float32) / 255.0
-        return self.net(x)
+        return self.net(self._float(image))
+
+    @staticmethod
+    def _float(image: torch.Tensor) -> torch.Tensor:
+        return image.permute(2, 0, 1)[None].to(torch.float32) / 255.0
 
     def forward(
         self, image: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """uint8 [H, W, 3] RGB -> keypoints [N, 2], scores [N], descriptors [N, D]."""
-        desc, score = self.dense(image)
-        return select_keypoints(score, desc, self.config)
+        enc = self.net.encode(self._float(image))
+        xy, scores = detect(self.net.score_map(enc), self.config)
+        return xy, scores, self.net.describe(enc, xy)
 
     @torch.inference_mode()
     def extract(self, image: np.ndarray) -> Features:

@@ -10,6 +10,7 @@ is re-normalised. Coordinates are pixels with centres at integers (x right, y do
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -66,47 +67,56 @@ def nms(score: torch.Tensor, radius: int) -> torch.Tensor:
     return torch.where(is_max, score, 0.0)
 
 
-def bilinear_sample(maps: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
-    """Read ``maps`` [C, H, W] at points ``xy`` [N, 2] (pixel units, inside the map);
-    returns [N, C]. Four gathers instead of ``grid_sample``: cheaper for few points."""
-    c, h, w = maps.shape
+def bilinear(
+    lookup: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    xy: torch.Tensor,
+    height: int,
+    width: int,
+) -> torch.Tensor:
+    """Bilinear interpolation at points ``xy`` [N, 2] (pixel units, inside the
+    ``height`` x ``width`` image) of values ``lookup(rows, cols) -> [N, C]`` defined at
+    integer pixels; returns [N, C]."""
     x, y = xy[:, 0], xy[:, 1]
     x0f, y0f = torch.floor(x), torch.floor(y)
     fx, fy = (x - x0f)[:, None], (y - y0f)[:, None]
-    x0 = x0f.long().clamp(0, w - 1)
-    y0 = y0f.long().clamp(0, h - 1)
-    x1 = (x0 + 1).clamp(max=w - 1)
-    y1 = (y0 + 1).clamp(max=h - 1)
-    flat = maps.reshape(c, h * w)
-
-    def at(yi: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
-        return flat.index_select(1, yi * w + xi).t()
-
-    top = at(y0, x0) * (1 - fx) + at(y0, x1) * fx
-    bottom = at(y1, x0) * (1 - fx) + at(y1, x1) * fx
+    x0 = x0f.long().clamp(0, width - 1)
+    y0 = y0f.long().clamp(0, height - 1)
+    x1 = (x0 + 1).clamp(max=width - 1)
+    y1 = (y0 + 1).clamp(max=height - 1)
+    # One lookup for all four corners keeps the exported graph small.
+    v = lookup(torch.cat((y0, y0, y1, y1)), torch.cat((x0, x1, x0, x1)))
+    v = v.reshape(4, -1, v.shape[-1])
+    top = v[0] * (1 - fx) + v[1] * fx
+    bottom = v[2] * (1 - fx) + v[3] * fx
     return top * (1 - fy) + bottom * fy
 
 
-def select_keypoints(
-    score: torch.Tensor, desc: torch.Tensor, cfg: KeypointConfig
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Keypoints from one image's maps.
+def bilinear_sample(maps: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
+    """Read ``maps`` [C, H, W] (or [1, C, H, W]) at points ``xy`` [N, 2] (pixel units,
+    inside the map); returns [N, C]. Four gathers instead of ``grid_sample``: cheaper
+    for few points. Reshapes, never indexes, the batch axis: an exported ``[0]`` is a
+    Gather that copies the whole map."""
+    c, h, w = maps.shape[-3:]
+    flat = maps.reshape(c, h * w)
+    return bilinear(
+        lambda yi, xi: flat.index_select(1, yi * w + xi).t(), xy, int(h), int(w)
+    )
 
-    Args:
-        score: score map [1, 1, H, W] in [0, 1].
-        desc: dense descriptor map [1, D, H, W].
-        cfg: selection parameters.
+
+def detect(
+    score: torch.Tensor, cfg: KeypointConfig
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Keypoints of one score map [1, 1, H, W] in [0, 1].
 
     Returns:
-        keypoints [N, 2] float (x, y), scores [N] (bilinear at the refined point),
-        descriptors [N, D] (unit norm), N <= ``cfg.max_keypoints``, ordered by
-        decreasing NMS score.
+        keypoints [N, 2] float (x, y) and their scores [N] (bilinear at the refined
+        point), N <= ``cfg.max_keypoints``, ordered by decreasing NMS (peak) score.
     """
     _, _, h, w = score.shape
     r = cfg.nms_radius
     # Border removal: zero the r-wide frame (a crop and a zero pad: no HxW constant
     # in the exported graph).
-    peaks = F.pad(nms(score, r)[0, 0, r : h - r, r : w - r], (r, r, r, r))
+    peaks = F.pad(nms(score, r).reshape(h, w)[r : h - r, r : w - r], (r, r, r, r))
     top, index = torch.topk(peaks.reshape(-1), min(cfg.max_keypoints, h * w))
     # topk is sorted, so the kept maxima are a prefix; its length depends on the data.
     n = (top > cfg.score_threshold).sum().item()
@@ -120,12 +130,18 @@ def select_keypoints(
     k = 2 * r + 1
     offs = torch.arange(k, device=score.device, dtype=score.dtype) - r
     dy, dx = offs.repeat_interleave(k), offs.repeat(k)
-    padded = F.pad(score[0, 0], (r, r, r, r)).reshape(-1)
+    padded = F.pad(score.reshape(h, w), (r, r, r, r)).reshape(-1)
     win = (iy[:, None] + r + dy.long()) * (w + 2 * r) + (ix[:, None] + r + dx.long())
     weights = torch.softmax(padded[win] / cfg.temperature, dim=1)  # [N, k*k]
     xy = torch.stack((ix, iy), dim=1).to(score.dtype)
     xy = xy + weights @ torch.stack((dx, dy), dim=1)
+    return xy, bilinear_sample(score, xy)[:, 0]
 
-    scores = bilinear_sample(score[0], xy)[:, 0]
-    descriptors = F.normalize(bilinear_sample(desc[0], xy), p=2.0, dim=1)
-    return xy, scores, descriptors
+
+def select_keypoints(
+    score: torch.Tensor, desc: torch.Tensor, cfg: KeypointConfig
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`detect` on ``score`` [1, 1, H, W], then descriptors bilinearly read
+    from the dense map ``desc`` [1, D, H, W] and re-normalised ([N, D])."""
+    xy, scores = detect(score, cfg)
+    return xy, scores, F.normalize(bilinear_sample(desc, xy), p=2.0, dim=1)
