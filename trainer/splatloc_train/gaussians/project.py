@@ -45,13 +45,11 @@ class Projected:
         return (self.radii > 0).all(dim=-1)
 
 
-def quat_scale_to_covar(quats: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
-    """World covariances [N, 3, 3] = R S S^T R^T from (w, x, y, z) quats and scales.
-
-    Quaternions are normalised here (as in gsplat), so their norm carries no meaning.
-    """
+def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices [N, 3, 3] from (w, x, y, z) quaternions, normalised here
+    (as in gsplat), so their norm carries no meaning."""
     w, x, y, z = F.normalize(quats, dim=-1).unbind(-1)
-    rot = torch.stack(
+    return torch.stack(
         [
             1 - 2 * (y * y + z * z),
             2 * (x * y - w * z),
@@ -65,8 +63,6 @@ def quat_scale_to_covar(quats: torch.Tensor, scales: torch.Tensor) -> torch.Tens
         ],
         dim=-1,
     ).reshape(-1, 3, 3)
-    m = rot * scales[:, None, :]
-    return m @ m.transpose(-1, -2)
 
 
 def project_gaussians(
@@ -85,8 +81,10 @@ def project_gaussians(
     """
     rot, trans = viewmat[:3, :3], viewmat[:3, 3]
     means_c = means @ rot.T + trans
-    covars_c = rot @ quat_scale_to_covar(quats, scales) @ rot.T
     x, y, z = means_c.unbind(-1)
+    # Square root of the camera-frame covariance, L L^T = R_view R S S^T R^T R_view^T;
+    # working with L avoids batched 3x3 matmuls, the slowest torch ops here.
+    sqrt_c = torch.einsum("ij,njk->nik", rot, quat_to_rotmat(quats) * scales[:, None])
 
     fx, fy, width, height = camera.fx, camera.fy, camera.width, camera.height
     cx, cy = camera.cx, camera.cy
@@ -100,14 +98,13 @@ def project_gaussians(
     tx = z * torch.clamp(x / z, min=-lim_x_neg, max=lim_x_pos)
     ty = z * torch.clamp(y / z, min=-lim_y_neg, max=lim_y_pos)
 
-    zero = torch.zeros_like(z)
-    jac = torch.stack(
-        [fx / z, zero, -fx * tx / z**2, zero, fy / z, -fy * ty / z**2], dim=-1
-    ).reshape(-1, 2, 3)
-    cov2d = jac @ covars_c @ jac.transpose(-1, -2)
-    a = cov2d[:, 0, 0] + EPS2D
-    b = 0.5 * (cov2d[:, 0, 1] + cov2d[:, 1, 0])
-    c = cov2d[:, 1, 1] + EPS2D
+    # EWA: cov2d = J L (J L)^T, with the Jacobian J = [[fx/z, 0, -fx tx/z^2],
+    # [0, fy/z, -fy ty/z^2]] applied row by row.
+    jl_x = (fx / z)[:, None] * sqrt_c[:, 0] - (fx * tx / z**2)[:, None] * sqrt_c[:, 2]
+    jl_y = (fy / z)[:, None] * sqrt_c[:, 1] - (fy * ty / z**2)[:, None] * sqrt_c[:, 2]
+    a = (jl_x * jl_x).sum(-1) + EPS2D
+    b = (jl_x * jl_y).sum(-1)
+    c = (jl_y * jl_y).sum(-1) + EPS2D
     det = (a * c - b * b).clamp(min=1e-10)
     conics = torch.stack([c / det, -b / det, a / det], dim=-1)
     means2d = torch.stack([fx * x / z + cx, fy * y / z + cy], dim=-1)
