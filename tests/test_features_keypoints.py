@@ -94,6 +94,11 @@ def test_more_keypoints_than_pixels_is_fine():
     assert torch.all(scores > 0)
 
 
+def test_too_small_map_is_rejected():
+    with pytest.raises(ValueError, match="too small"):
+        select_keypoints(torch.rand(1, 1, 4, 30), _desc(4, 30), KeypointConfig())
+
+
 @pytest.mark.parametrize(
     "kwargs,match",
     [

@@ -114,6 +114,11 @@ def detect(
     """
     _, _, h, w = score.shape
     r = cfg.nms_radius
+    if h <= 2 * r or w <= 2 * r:
+        raise ValueError(
+            f"score map {w}x{h} is too small for nms_radius={r}: both sides must be "
+            f"> {2 * r}; use a larger image or a smaller nms_radius"
+        )
     # Border removal: zero the r-wide frame (a crop and a zero pad: no HxW constant
     # in the exported graph).
     peaks = F.pad(nms(score, r).reshape(h, w)[r : h - r, r : w - r], (r, r, r, r))
