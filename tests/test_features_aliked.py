@@ -118,3 +118,18 @@ def test_extractor_descriptors_equal_dense_map_sampling(net):
     torch.testing.assert_close(kpts, want[0], atol=0, rtol=0)
     torch.testing.assert_close(scores, want[1], atol=0, rtol=0)
     torch.testing.assert_close(desc, want[2], atol=1e-5, rtol=0)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_dense_maps_equal_cpu(net, monkeypatch):
+    import copy
+
+    monkeypatch.setattr(torch.backends.cudnn, "allow_tf32", False)
+    monkeypatch.setattr(torch.backends.cuda.matmul, "allow_tf32", False)
+    image = torch.rand(1, 3, 75, 100, generator=torch.Generator().manual_seed(2))
+    gpu = copy.deepcopy(net).cuda()
+    with torch.inference_mode():
+        want = net(image)
+        got = gpu(image.cuda())
+    for g, w in zip(got, want, strict=True):
+        torch.testing.assert_close(g.cpu(), w, atol=1e-4, rtol=0)
