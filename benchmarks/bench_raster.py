@@ -286,8 +286,9 @@ def write_report(results: dict) -> None:
         "projection and parameter activations.",
         "",
         "| image | N | forward | of which bin | of which fwd kernel | backward | "
-        "of which bwd kernel | of which reduce | torch rest (total - kernels) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "of which bwd kernel | of which reduce | torch rest (total - kernels) | "
+        "numba kernels share |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for size in SIZES:
         for n in results["counts"]:
@@ -303,7 +304,7 @@ def write_report(results: dict) -> None:
                 f"{s.get('numba_forward', 0):.3f} | "
                 f"{s['backward']:.3f} | {s.get('numba_backward', 0):.3f} | "
                 f"{s.get('numba_reduce', 0):.4f} | "
-                f"{nb['median_s'] - kernels:.3f} |"
+                f"{nb['median_s'] - kernels:.3f} | {kernels / nb['median_s']:.0%} |"
             )
     jit = results["jit"]
     lines += [

@@ -205,14 +205,23 @@ def test_projection_matches_gsplat_torch_impl():
     not torch.cuda.is_available(), reason="CUDA is not available on this machine"
 )
 def test_gsplat_cuda_matches_numba():
+    """Same projection, two blending kernels. gsplat's CUDA exp is a fast
+    approximation, so a contribution right at alpha = 1/255 may flip: allow a few
+    pixels to differ by up to that much, and compare gradients in relative L2."""
     from test_raster_parity import PARAMS, random_scene, render
 
     scene_cpu = random_scene(2000, 12)
     cam = Camera(120.0, 120.0, 63.5, 47.5, 128, 96)
     ref = render(scene_cpu, "numba", cam=cam)
     cuda = render({k: v.cuda() for k, v in scene_cpu.items()}, "gsplat", cam=cam)
-    for a, b in zip(ref[:3], cuda[:3], strict=True):
-        torch.testing.assert_close(b.cpu(), a, atol=1e-4, rtol=1e-4)
+    assert torch.equal(ref[3].ids, cuda[3].ids.cpu())
+    for a, b in ((ref[0], cuda[0]), (ref[2], cuda[2])):  # rgb, alpha
+        diff = (b.cpu() - a).abs()
+        assert float((diff > 1e-4).float().mean()) < 1e-3
+        assert float(diff.max()) < 1e-2
+    hit = (ref[2] > 0.1) & (cuda[2].cpu() > 0.1)
+    rel = ((cuda[1].cpu() - ref[1]).abs() / ref[1])[hit]
+    assert float((rel > 1e-4).float().mean()) < 1e-3
     for name in PARAMS:
         a, b = ref[4][name], cuda[4][name].cpu()
         assert float((a - b).norm() / a.norm()) < 1e-3, name
