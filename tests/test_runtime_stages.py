@@ -7,7 +7,7 @@ import pytest
 from splatloc_rt.camera import Camera
 from splatloc_rt.cull import in_frustum, limit, visible_from_keyframes
 from splatloc_rt.geometry import invert_pose, look_at, pose_error
-from splatloc_rt.match import match_mutual
+from splatloc_rt.match import match_descriptors
 from splatloc_rt.pnp import PnPOptions, estimate_pose, reprojection_errors
 
 CAM = Camera(320, 320, 319.5, 239.5, 640, 480)
@@ -45,13 +45,13 @@ def test_keyframe_union_and_limit():
     assert kept.tolist() == [2, 7]
 
 
-def reference_matches(q, lm, ratio, min_sim):
+def reference_matches(q, lm, ratio, min_sim, mutual=True):
     out = []
     sim = q @ lm.T
     for i in range(len(q)):
         order = np.argsort(-sim[i], kind="stable")
         j = order[0]
-        if np.argmax(sim[:, j]) != i or sim[i, j] < min_sim:
+        if (mutual and np.argmax(sim[:, j]) != i) or sim[i, j] < min_sim:
             continue
         d1 = np.sqrt(max(2 - 2 * sim[i, j], 0))
         d2 = np.sqrt(max(2 - 2 * sim[i, order[1]], 0))
@@ -66,21 +66,25 @@ def test_matching_equals_reference():
     truth = rng.choice(400, 150, replace=False)
     noisy = lm[truth] + 0.15 * rng.normal(size=(150, 64))
     q = unit(np.r_[noisy, rng.normal(size=(50, 64))]).astype(np.float32)
-    qi, li, sim = match_mutual(q, lm, ratio=0.9, min_similarity=0.3)
+    qi, li, sim = match_descriptors(q, lm, ratio=0.9, min_similarity=0.3)
     pairs = list(zip(qi.tolist(), li.tolist(), strict=True))
     assert pairs == reference_matches(q, lm, 0.9, 0.3)
     assert np.allclose(sim, np.sum(q[qi] * lm[li], 1), atol=1e-6)
     correct = np.mean(li[qi < 150] == truth[qi[qi < 150]])
     assert correct > 0.95 and (qi >= 150).sum() < 5
+    qi2, li2, _ = match_descriptors(q, lm, mutual=False, ratio=1.0, min_similarity=0.3)
+    pairs2 = list(zip(qi2.tolist(), li2.tolist(), strict=True))
+    assert pairs2 == reference_matches(q, lm, 1.0, 0.3, mutual=False)
+    assert len(qi2) >= len(qi)
 
 
 def test_matching_degenerate_inputs():
     e = np.zeros((0, 8), np.float32)
-    assert match_mutual(e, unit(np.ones((3, 8))))[0].size == 0
+    assert match_descriptors(e, unit(np.ones((3, 8))))[0].size == 0
     one = unit(np.ones((1, 8), np.float32))
-    assert match_mutual(one, one)[0].tolist() == [0]  # a single landmark: no ratio
+    assert match_descriptors(one, one)[0].tolist() == [0]  # a single landmark: no ratio
     with pytest.raises(ValueError, match="one D"):
-        match_mutual(np.zeros((2, 8)), np.zeros((2, 7)))
+        match_descriptors(np.zeros((2, 8)), np.zeros((2, 7)))
 
 
 def synthetic_scene(n=300, outliers=0.5, noise_px=0.5, seed=2):

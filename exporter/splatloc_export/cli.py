@@ -65,6 +65,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--precision", choices=["fp32", "fp16", "int8"], default="fp16")
     p.add_argument(
+        "--baked-from",
+        choices=["fused", "field"],
+        default="fused",
+        help="baked descriptors from the fused feature volume or the distilled field",
+    )
+    p.add_argument(
         "--extractor-size",
         type=_size,
         default=None,
@@ -87,7 +93,11 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     try:
         cfg = ExportConfig(
-            a.descriptors, a.precision, a.extractor_size, a.max_keypoints
+            descriptors=a.descriptors,
+            precision=a.precision,
+            baked_from=a.baked_from,
+            extractor_size=a.extractor_size,
+            max_keypoints=a.max_keypoints,
         )
         contents = export_map(a.workspace, out, cfg)
         if a.emit_ply:

@@ -42,6 +42,9 @@ class ExportConfig:
     an ONNX decoder the runtime evaluates ("decoder"), or both."""
     precision: Literal["fp32", "fp16", "int8"] = "fp16"
     """Storage of baked descriptors."""
+    baked_from: Literal["fused", "field"] = "fused"
+    """Baked descriptors from the fused feature volume at the landmarks (default:
+    more discriminative) or from the distilled field (the paper's decoder)."""
     extractor_size: tuple[int, int] | None = None
     """(width, height) of the extractor graph; None = the keyframes' image size."""
     max_keypoints: int = 1024
@@ -56,6 +59,10 @@ class ExportConfig:
         if self.precision not in ("fp32", "fp16", "int8"):
             raise ValueError(
                 f"precision must be fp32, fp16 or int8, not {self.precision}"
+            )
+        if self.baked_from not in ("fused", "field"):
+            raise ValueError(
+                f"baked_from must be fused or field, not {self.baked_from}"
             )
         if self.max_keypoints < 1:
             raise ValueError("max_keypoints must be >= 1")
@@ -122,7 +129,10 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
     )
     baked = decoder = None
     if cfg.descriptors in ("baked", "both"):
-        baked = field.predict(xyz.astype(np.float32))
+        if cfg.baked_from == "fused":
+            baked = lm["descriptors"].astype(np.float32)
+        else:
+            baked = field.predict(xyz.astype(np.float32))
     if cfg.descriptors in ("decoder", "both"):
         decoder = DecoderGraph(export_decoder(field), field.descriptor_dim)
     return MapContents(

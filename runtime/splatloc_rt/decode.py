@@ -16,16 +16,30 @@ from .memory import resident_bytes
 class DescriptorSource:
     """``source(ids) -> (len(ids), D) float32`` unit descriptors."""
 
-    def __init__(self, map_file: MapFile, threads: int, cache_size: int) -> None:
-        self._baked = map_file.descriptors
+    def __init__(
+        self, map_file: MapFile, threads: int, cache_size: int, mode: str = "auto"
+    ) -> None:
+        if mode not in ("auto", "baked", "decoder"):
+            raise ValueError(
+                f"descriptor mode must be auto, baked or decoder: {mode!r}"
+            )
+        if mode == "baked" and map_file.descriptors is None:
+            raise ValueError(
+                "the map has no baked descriptors; export with "
+                "--descriptors baked (or both), or use the decoder"
+            )
+        if mode == "decoder" and map_file.decoder is None:
+            raise ValueError(
+                "the map has no decoder; export with --descriptors "
+                "decoder (or both), or use the baked descriptors"
+            )
+        self._baked = None if mode == "decoder" else map_file.descriptors
         self._xyz = map_file.landmarks.positions().astype(np.float32)
         self.session_bytes = 0
         self._session = None
         if self._baked is None:
             import onnxruntime as ort
 
-            if map_file.decoder is None:
-                raise ValueError("the map has neither baked descriptors nor a decoder")
             dec = map_file.decoder
             so = ort.SessionOptions()
             so.intra_op_num_threads = threads

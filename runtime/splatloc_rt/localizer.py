@@ -25,7 +25,7 @@ from .decode import DescriptorSource
 from .extract import Extractor, Features, check_rgb
 from .geometry import matrix_to_quat_wxyz
 from .mapfile import MapFile
-from .match import match_mutual
+from .match import match_descriptors
 from .memory import resident_bytes
 from .pnp import PnPOptions, estimate_pose
 from .retrieval import rank, vlad
@@ -41,9 +41,11 @@ class LocalizerOptions:
     """Keyframes retrieved per query."""
     max_candidates: int | None = None
     """Candidate landmarks matched per query."""
-    ratio_test: float = 0.95
+    mutual: bool = False
+    """Keep only mutual nearest neighbours (off: see :mod:`splatloc_rt.match`)."""
+    ratio_test: float = 1.0
     """Lowe ratio on descriptor distances (>= 1 disables)."""
-    min_similarity: float = 0.5
+    min_similarity: float = 0.6
     """Smallest cosine similarity of a kept match."""
     ransac_threshold_px: float = 4.0
     """PnP inlier threshold in pixels (at the extractor's resolution)."""
@@ -70,6 +72,9 @@ class LocalizerOptions:
     """In video mode, a prior pose older than this is not used."""
     video_margin_px: float = 48.0
     """In video mode, landmarks projecting this far outside the image are kept."""
+    descriptors: str = "auto"
+    """Landmark descriptors from the map's baked table ("baked"), its ONNX decoder
+    ("decoder"), or baked when present ("auto")."""
     decoder_cache_size: int = 50_000
     """Landmark descriptors the decoder cache keeps (decoder maps only)."""
 
@@ -174,7 +179,10 @@ class Localizer:
         self._xyz = map_file.landmarks.positions().astype(np.float32)
         self._saliency = np.asarray(map_file.landmarks.saliency, np.float64)
         self._descriptors = DescriptorSource(
-            map_file, self.options.threads, self.options.decoder_cache_size
+            map_file,
+            self.options.threads,
+            self.options.decoder_cache_size,
+            self.options.descriptors,
         )
         self._session_bytes = {
             "extractor_session": max(0, rss1 - rss0),
@@ -359,9 +367,10 @@ class Localizer:
         with timer.stage("decode"):
             lm_desc = self._descriptors(ids)
         with timer.stage("match"):
-            qi, li, _ = match_mutual(
+            qi, li, _ = match_descriptors(
                 desc,
                 lm_desc,
+                mutual=self.options.mutual,
                 ratio=self.options.ratio_test,
                 min_similarity=self.options.min_similarity,
             )

@@ -1,7 +1,11 @@
-"""2D-3D descriptor matching: mutual nearest neighbours on cosine + ratio test.
+"""2D-3D descriptor matching: nearest neighbours on cosine, with optional mutual
+check and ratio test.
 
 Replaces the official code's Hungarian assignment (O(n^3), and it hands
-zero-similarity pairs to RANSAC) with the usual hloc-style mutual check.
+zero-similarity pairs to RANSAC). The runtime's default is plain nearest neighbour
+above a similarity floor: landmarks sit a few centimetres apart and ALIKED's dense
+descriptors vary smoothly, so the mutual check and the ratio test drop more right
+matches than wrong ones (README, "Matching").
 """
 
 from __future__ import annotations
@@ -9,19 +13,21 @@ from __future__ import annotations
 import numpy as np
 
 
-def match_mutual(
+def match_descriptors(
     query: np.ndarray,
     landmarks: np.ndarray,
     *,
+    mutual: bool = True,
     ratio: float = 0.9,
     min_similarity: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Match unit descriptors query (M, D) to landmarks (N, D).
 
-    A pair (i, j) is kept when j is i's nearest landmark, i is j's nearest query, the
-    cosine similarity is >= ``min_similarity`` and the distance ratio to i's second
-    nearest landmark is < ``ratio`` (distances on the unit sphere, sqrt(2 - 2 cos);
-    ratio >= 1 disables the test). Returns (query idx, landmark idx, similarity).
+    A pair (i, j) is kept when j is i's nearest landmark, (if ``mutual``) i is j's
+    nearest query, the cosine similarity is >= ``min_similarity`` and the distance
+    ratio to i's second nearest landmark is < ``ratio`` (distances on the unit sphere,
+    sqrt(2 - 2 cos); ratio >= 1 disables the test). Returns (query idx, landmark idx,
+    similarity).
     """
     q = np.asarray(query, dtype=np.float32)
     lm = np.asarray(landmarks, dtype=np.float32)
@@ -35,8 +41,9 @@ def match_mutual(
     sim = q @ lm.T
     nn = np.argmax(sim, axis=1)
     best = sim[np.arange(len(q)), nn]
-    keep = np.argmax(sim, axis=0)[nn] == np.arange(len(q))
-    keep &= best >= min_similarity
+    keep = best >= min_similarity
+    if mutual:
+        keep &= np.argmax(sim, axis=0)[nn] == np.arange(len(q))
     if ratio < 1.0 and lm.shape[0] > 1:
         second = np.partition(sim, -2, axis=1)[:, -2]
         d1 = np.sqrt(np.maximum(2.0 - 2.0 * best, 0.0))

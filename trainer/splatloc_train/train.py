@@ -39,7 +39,13 @@ from .features.keypoints import KeypointConfig, select_keypoints
 from .field import DescriptorField, DistillConfig, FieldConfig, distill
 from .fusion import FeatureVolume, FusionConfig
 from .keyframes import select_keyframes, spawn_points, to_csr, visible_landmarks
-from .landmarks import SaliencyConfig, SelectionConfig, saliency, select_landmarks
+from .landmarks import (
+    Saliency,
+    SaliencyConfig,
+    SelectionConfig,
+    saliency,
+    select_landmarks,
+)
 from .workspace import Workspace, atomic_path
 
 
@@ -51,16 +57,22 @@ class TrainConfig:
     """Feature network: aliked-n16 (128-d) or aliked-t16 (64-d)."""
     keyframe_step: int = 5
     """Every k-th valid training frame is a keyframe (SplatLoc: 5)."""
-    key_score_threshold: float = 0.35
+    key_score_threshold: float = 0.2
     """ALIKED score above which a pixel spawns a key point (a landmark candidate).
-    SplatLoc's 0.005 is for SuperPoint's softmax; ALIKED's sigmoid map is on another
-    scale, and 0.35 keeps roughly the same share of pixels (see README, Mapping)."""
+    SplatLoc's 0.005 is for SuperPoint's softmax map; ALIKED's sigmoid map is on
+    another scale: 0.2 keeps 3.1 % of the pixels of the room scene (0.1: 4.6 %,
+    0.35: 2.0 %), measured over six of its frames."""
     subsample: int = 64
     """One in this many of the other valid pixels spawns a (non-key) point."""
     retrieval_keypoints: int = 1024
     """Sparse keypoints per keyframe whose descriptors form its global descriptor."""
     codebook_size: int = 16
     """Retrieval codebook centroids (the global descriptor has size x D values)."""
+    landmark_voxel: float = 0.02
+    """Landmark candidates are thinned to the most salient one per voxel of this
+    edge (metres), the fusion voxel."""
+    landmark_descriptor_k: int = 4
+    """Fused surface samples averaged into each landmark's stored descriptor."""
     visibility_tolerance: float = 0.05
     """A keyframe sees a landmark when its depth agrees within this (metres)."""
     surface_samples: int = 300_000
@@ -136,11 +148,14 @@ def _stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
             **observe,
             "saliency": d["saliency"],
             "selection": d["selection"],
+            "landmark_voxel": c.landmark_voxel,
+            "landmark_descriptor_k": c.landmark_descriptor_k,
         },
         "keyframes": {
             **observe,
             "saliency": d["saliency"],
             "selection": d["selection"],
+            "landmark_voxel": c.landmark_voxel,
             "codebook_size": c.codebook_size,
             "visibility_tolerance": c.visibility_tolerance,
         },
@@ -289,6 +304,34 @@ def _keyframe_depths(run: _Run, kf: np.ndarray) -> np.ndarray:
     )
 
 
+def fused_descriptors(
+    samples: dict[str, np.ndarray], points: np.ndarray, k: int = 4
+) -> np.ndarray:
+    """Fused-volume descriptors at ``points``: the normalised mean of the ``k``
+    nearest surface samples (about 1 cm apart on the room scene).
+
+    These, not the distilled field, are what baked maps store by default: on the
+    tiny scene the query's nearest landmark is the right one for 72 % of keypoints
+    with fused descriptors and for 1-30 % with the field (README, "Descriptors").
+    """
+    from scipy.spatial import cKDTree
+
+    _, nn = cKDTree(samples["points"]).query(np.asarray(points, np.float64), k=k)
+    d = samples["descriptors"][nn.reshape(len(points), -1)].astype(np.float32)
+    d = d.mean(axis=1)
+    return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+
+
+def one_per_voxel(points: np.ndarray, priority: np.ndarray, voxel: float) -> np.ndarray:
+    """Indices of the highest-priority point in each occupied voxel (sorted)."""
+    key = np.floor(np.asarray(points, np.float64) / voxel).astype(np.int64)
+    order = np.lexsort((-np.asarray(priority), key[:, 2], key[:, 1], key[:, 0]))
+    k = key[order]
+    first = np.ones(len(k), bool)
+    first[1:] = np.any(k[1:] != k[:-1], axis=1)
+    return np.sort(order[first])
+
+
 def _landmarks(run: _Run) -> dict[str, Any]:
     cfg = run.config
     kp = run.ws.load_arrays("keypoints")
@@ -308,6 +351,12 @@ def _landmarks(run: _Run) -> dict[str, Any]:
         depths,
         cfg.saliency,
     )
+    # Several keyframes spawn the same surface point; keep the most salient per
+    # voxel so that a small scene cannot fill its quota with near-duplicates (which
+    # defeat the matcher's mutual and ratio tests).
+    keep = one_per_voxel(kp["xyz"][cand], sal.total, cfg.landmark_voxel)
+    cand = cand[keep]
+    sal = Saliency(*(getattr(sal, f.name)[keep] for f in dataclasses.fields(sal)))
     sel = select_landmarks(kp["xyz"][cand], sal.total, cfg.selection)
     ids = cand[sel.indices]
     files = [
@@ -315,6 +364,9 @@ def _landmarks(run: _Run) -> dict[str, Any]:
             "landmarks",
             point_index=ids.astype(np.int64),
             xyz=kp["xyz"][ids],
+            descriptors=fused_descriptors(
+                run.ws.load_arrays("samples"), kp["xyz"][ids], cfg.landmark_descriptor_k
+            ).astype(np.float16),
             saliency=sal.total[sel.indices].astype(np.float32),
             score=kp["score"][ids],
             n_views=sal.n_views[sel.indices],

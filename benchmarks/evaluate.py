@@ -1,0 +1,128 @@
+"""``splatloc-eval MAP DATA``: localize every test frame and score it.
+
+Writes, under ``--out``: ``poses.txt`` (hloc format, ``name qw qx qy qz tx ty tz``,
+world-to-camera, localized frames only), ``frames.jsonl`` (one record per frame, failed
+ones included: errors, inliers, timings, reason) and ``summary.json``. No frame is
+dropped: a failure counts as an infinite error in medians and recalls.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from splatloc_rt.geometry import invert_pose, pose_error
+from splatloc_rt.localizer import Localizer, LocalizerOptions
+from splatloc_train.data import Sequence, open_dataset
+from splatloc_train.workspace import write_json
+
+from .metrics import format_summary, summarize
+
+
+def evaluate_sequence(
+    localizer: Localizer,
+    sequence: Sequence,
+    *,
+    video: bool = False,
+    frame_ms: float = 33.3,
+    progress: bool = True,
+) -> tuple[list[dict], dict]:
+    """Localize each frame of ``sequence``; returns (per-frame records, summary)."""
+    from tqdm import tqdm
+
+    records = []
+    for i in tqdm(range(len(sequence)), desc="localize", disable=not progress):
+        f = sequence[i]
+        if video:
+            res = localizer.localize_for_video(f.rgb, f.camera, i * frame_ms)
+        else:
+            res = localizer.localize(f.rgb, f.camera)
+        rec = {
+            "name": f.name,
+            "success": res.success,
+            "reason": res.reason,
+            "num_keypoints": res.num_keypoints,
+            "num_candidates": res.num_candidates,
+            "num_matches": res.num_matches,
+            "num_inliers": res.num_inliers,
+            "reprojection_error_px": res.reprojection_error_px,
+            "retrieved": list(res.retrieved),
+            "used_prior": res.used_prior,
+            "degraded": res.degraded,
+            "timings_ms": res.timings_ms,
+            "t_err_m": float("inf"),
+            "r_err_deg": float("inf"),
+            "gt_valid": f.valid,
+        }
+        if res.success and f.valid:
+            dt, dr = pose_error(res.cam_from_world, invert_pose(f.T_wc))
+            rec["t_err_m"], rec["r_err_deg"] = float(dt), float(dr)
+        if res.success:
+            rec["pose"] = res.to_hloc_line(f.name)
+        records.append(rec)
+    scored = [r for r in records if r["gt_valid"]]
+    summary = summarize(
+        np.array([r["t_err_m"] for r in scored]),
+        np.array([r["r_err_deg"] for r in scored]),
+    )
+    for stage in ("extract", "retrieve", "cull", "decode", "match", "pnp", "total"):
+        ms = [r["timings_ms"][stage] for r in records if stage in r["timings_ms"]]
+        if ms:
+            summary[f"median_ms_{stage}"] = float(np.median(ms))
+    return records, summary
+
+
+def write_results(out: Path, records: list[dict], summary: dict) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    poses = "".join(r["pose"] + "\n" for r in records if "pose" in r)
+    (out / "poses.txt").write_text(poses)
+    (out / "frames.jsonl").write_text(
+        "".join(
+            json.dumps({k: v for k, v in r.items() if k != "pose"}) + "\n"
+            for r in records
+        )
+    )
+    write_json(out / "summary.json", summary)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="splatloc-eval",
+        description="Localize every frame of a dataset split against a map and report "
+        "median errors and recalls (failures count as infinite error).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("map", help=".slmap file")
+    p.add_argument("data", help="dataset folder")
+    p.add_argument("--format", default="auto")
+    p.add_argument("--split", default="test")
+    p.add_argument("--out", type=Path, default=Path("eval_out"))
+    p.add_argument("--video", action="store_true", help="use localize_for_video")
+    p.add_argument("--threads", type=int, default=2)
+    a = p.parse_args(argv)
+    try:
+        seq = open_dataset(a.data, a.format)[a.split]
+        loc = Localizer.from_file(a.map, LocalizerOptions(threads=a.threads))
+    except (ValueError, KeyError, FileNotFoundError) as e:
+        print(f"splatloc-eval: {e}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    with loc:
+        records, summary = evaluate_sequence(loc, seq, video=a.video)
+    summary["wall_s"] = time.perf_counter() - t0
+    write_results(a.out, records, summary)
+    print(f"splatloc-eval: {format_summary(summary)}")
+    print(
+        f"  median latency {summary.get('median_ms_total', float('nan')):.0f} ms; "
+        f"results in {a.out}/"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

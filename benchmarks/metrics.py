@@ -1,0 +1,56 @@
+"""Localization metrics, hloc/ACE convention: a failed query counts as an infinite
+error; it is never dropped from a median or a recall."""
+
+from __future__ import annotations
+
+import numpy as np
+
+THRESHOLDS: tuple[tuple[float, float], ...] = (
+    (0.01, 1.0),
+    (0.02, 2.0),
+    (0.05, 5.0),
+    (0.10, 5.0),
+)
+"""(metres, degrees) recall thresholds: 1cm/1deg, 2cm/2deg, 5cm/5deg, 10cm/5deg."""
+
+
+def threshold_name(t_m: float, r_deg: float) -> str:
+    return f"{round(t_m * 100):d}cm_{r_deg:g}deg"
+
+
+def summarize(t_err_m: np.ndarray, r_err_deg: np.ndarray) -> dict[str, float]:
+    """Median errors and recalls over all queries (failures = inf).
+
+    Returns ``median_t_cm``, ``median_r_deg`` (inf when half or more failed),
+    ``recall_<t>cm_<r>deg`` in [0, 1], ``localized`` (share with finite error) and
+    ``queries``.
+    """
+    t = np.asarray(t_err_m, np.float64)
+    r = np.asarray(r_err_deg, np.float64)
+    if t.shape != r.shape or t.ndim != 1:
+        raise ValueError(f"errors must be two (N,) arrays, got {t.shape}, {r.shape}")
+    if np.any(np.isnan(t)) or np.any(np.isnan(r)) or np.any(t < 0) or np.any(r < 0):
+        raise ValueError("errors must be >= 0; use inf (not NaN) for a failed query")
+    n = len(t)
+    out: dict[str, float] = {"queries": n}
+    if n == 0:
+        raise ValueError("no queries to summarize")
+    out["median_t_cm"] = float(np.median(t)) * 100.0
+    out["median_r_deg"] = float(np.median(r))
+    for tm, rd in THRESHOLDS:
+        out[f"recall_{threshold_name(tm, rd)}"] = float(np.mean((t <= tm) & (r <= rd)))
+    out["localized"] = float(np.mean(np.isfinite(t) & np.isfinite(r)))
+    return out
+
+
+def format_summary(s: dict[str, float]) -> str:
+    """One human line: medians, recalls and the localization rate."""
+    parts = []
+    for tm, rd in THRESHOLDS:
+        name = threshold_name(tm, rd)
+        parts.append(f"{name.replace('_', '/')} {100 * s['recall_' + name]:.1f}%")
+    return (
+        f"median {s['median_t_cm']:.2f} cm / {s['median_r_deg']:.3f} deg; "
+        f"recall {', '.join(parts)}; "
+        f"localized {100 * s['localized']:.1f}% of {int(s['queries'])}"
+    )

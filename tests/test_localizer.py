@@ -1,0 +1,193 @@
+"""The torch-free Localizer on a map exported from the tiny scene: it localizes,
+rejects what it cannot localize, explains bad input, and never loads torch."""
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from splatloc_rt.camera import Camera
+from splatloc_rt.geometry import invert_pose, pose_error
+from splatloc_rt.localizer import Localizer, LocalizerOptions
+
+
+@pytest.fixture(scope="module")
+def loc(e2e_map):
+    with Localizer.from_file(e2e_map) as loc:
+        yield loc
+
+
+def test_keyframes_localize_to_millimetres(loc, e2e_scene):
+    # A mapping keyframe is seen exactly as the map saw it: a near-perfect pose.
+    seq = e2e_scene.train
+    for i in (0, 10, 25):
+        f = seq[i]
+        res = loc.localize(f.rgb, f.camera)
+        assert res.success, res.reason
+        dt, dr = pose_error(res.cam_from_world, invert_pose(f.T_wc))
+        assert dt < 0.01 and dr < 0.5, (i, dt, dr)
+        assert res.num_inliers >= 30 and res.retrieved
+        assert set(res.timings_ms) >= {"extract", "retrieve", "match", "pnp", "total"}
+
+
+def test_result_formats_and_pose_parts(loc, e2e_scene):
+    f = e2e_scene.train[0]
+    res = loc.localize(f.rgb, f.camera)
+    line = res.to_hloc_line("q.png").split()
+    assert line[0] == "q.png" and len(line) == 8
+    q, t = np.array(line[1:5], float), np.array(line[5:], float)
+    assert np.allclose(q, res.quat_wxyz) and np.allclose(t, res.cam_from_world[:3, 3])
+
+
+def test_textureless_view_fails_with_a_reason(loc, e2e_scene):
+    cam = e2e_scene.train.camera
+    for image in (
+        np.full((240, 320, 3), 128, np.uint8),
+        np.zeros((240, 320, 3), np.uint8),
+    ):
+        res = loc.localize(image, cam)
+        assert not res.success and res.reason
+        assert np.array_equal(res.cam_from_world, np.eye(4))
+        with pytest.raises(ValueError, match="no pose"):
+            res.to_hloc_line("x")
+
+
+def test_unseen_view_is_not_a_confident_wrong_pose(loc, e2e_scene):
+    rng = np.random.default_rng(0)
+    noise = rng.integers(0, 255, size=(240, 320, 3), dtype=np.uint8)
+    res = loc.localize(noise, e2e_scene.train.camera)
+    assert not res.success and res.reason
+
+
+def test_other_image_sizes_are_resized(loc, e2e_scene):
+    import cv2
+
+    f = e2e_scene.train[10]
+    big = cv2.resize(f.rgb, (640, 480), interpolation=cv2.INTER_LINEAR)
+    cam = f.camera.scaled(640, 480)
+    res = loc.localize(big, cam)
+    assert res.success, res.reason
+    assert pose_error(res.cam_from_world, invert_pose(f.T_wc))[0] < 0.02
+
+
+def test_video_mode_uses_the_prior(e2e_map, e2e_scene):
+    seq = e2e_scene.train
+    with Localizer.from_file(e2e_map) as loc:
+        first = loc.localize_for_video(seq[10].rgb, seq.camera, 0.0)
+        second = loc.localize_for_video(seq[11].rgb, seq.camera, 33.0)
+        assert first.success and not first.used_prior
+        assert second.success and second.used_prior and second.retrieved == ()
+        assert "retrieve" not in second.timings_ms or second.timings_ms["retrieve"] < 1
+        with pytest.raises(ValueError, match="must increase"):
+            loc.localize_for_video(seq[12].rgb, seq.camera, 33.0)
+        # a stale prior is not used
+        late = loc.localize_for_video(seq[12].rgb, seq.camera, 10_000.0)
+        assert not late.used_prior
+
+
+def test_decoder_source_decodes_and_caches(e2e_map):
+    from splatloc_export.onnx_decoder import run_decoder
+    from splatloc_rt.decode import DescriptorSource
+    from splatloc_rt.mapfile import MapFile
+
+    with MapFile.open(e2e_map) as m:
+        src = DescriptorSource(m, threads=1, cache_size=50, mode="decoder")
+        xyz = m.landmarks.positions().astype(np.float32)
+        want = run_decoder(bytes(m.decoder.model), xyz)
+        a = np.arange(0, 40)
+        assert np.allclose(src(a), want[a], atol=1e-6)
+        b = np.arange(30, 70)  # 30 new ids: the 30 oldest slots not in use go
+        assert np.allclose(src(b), want[b], atol=1e-6)
+        assert np.allclose(src(a[:10]), want[a[:10]], atol=1e-6)  # re-decoded
+        assert np.allclose(src(np.arange(200)), want[:200], atol=1e-6)  # > cache
+        assert src.cache_bytes > 0
+        with pytest.raises(ValueError, match="auto, baked or decoder"):
+            DescriptorSource(m, 1, 10, mode="magic")
+
+
+def test_decoder_maps_localize_through_the_field(e2e_map, e2e_scene):
+    f = e2e_scene.train[10]
+    opts = LocalizerOptions(descriptors="decoder")
+    with Localizer.from_file(e2e_map, opts) as dec:
+        res = dec.localize(f.rgb, f.camera)  # the test-sized field is weak:
+        assert res.num_matches > 0 and res.timings_ms["decode"] > 0  # no pose asked
+        assert dec.memory_report()["map.decoder"] > 0
+
+
+def test_memory_report_components(loc):
+    rep = loc.memory_report()
+    assert rep["map.extractor"] > 100_000 and rep["extractor_session"] >= 0
+    assert rep["process_resident"] > rep["map.extractor"]
+
+
+def test_budget_degrades_and_says_so(e2e_map, e2e_scene):
+    f = e2e_scene.train[10]
+    opts = LocalizerOptions(latency_budget_ms=0.001)
+    with Localizer.from_file(e2e_map, opts) as loc:
+        results = [loc.localize(f.rgb, f.camera) for _ in range(3)]
+    assert results[-1].degraded and "degraded" in results[-1].reason
+    assert results[-1].num_keypoints < results[0].num_keypoints
+
+
+@pytest.mark.parametrize(
+    ("image", "match"),
+    [
+        (np.zeros((240, 320, 3), np.float32), "uint8"),
+        (np.zeros((240, 320, 4), np.uint8), "alpha"),
+        (np.zeros((100, 100, 3), np.uint8), "camera is 320x240"),
+        ([[0, 1], [2, 3]], "numpy array"),
+        (np.zeros((0, 0, 3), np.uint8), "camera is 320x240"),
+    ],
+)
+def test_bad_images_are_explained(loc, e2e_scene, image, match):
+    with pytest.raises(ValueError, match=match):
+        loc.localize(image, e2e_scene.train.camera)
+
+
+def test_bad_camera_and_lifecycle(e2e_map, e2e_scene, tmp_path):
+    f = e2e_scene.train[0]
+    with pytest.raises(ValueError, match="finite"):
+        Camera.pinhole(float("nan"), 160, 159.5, 119.5, 320, 240)
+    loc = Localizer.from_file(e2e_map)
+    with pytest.raises(ValueError, match="Camera"):
+        loc.localize(f.rgb, f.camera.K)
+    loc.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        loc.localize(f.rgb, f.camera)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        Localizer.from_file(tmp_path / "missing.slmap")
+    from splatloc_rt.mapfile import MapFormatError
+
+    (tmp_path / "junk.slmap").write_bytes(b"\0" * 1000)
+    with pytest.raises(MapFormatError):
+        Localizer.from_file(tmp_path / "junk.slmap")
+    with pytest.raises(ValueError, match="min_inlier_ratio"):
+        LocalizerOptions(min_inlier_ratio=2.0)
+
+
+def test_runtime_never_loads_torch(e2e_map, e2e_scene):
+    frame = e2e_scene.train[10]
+    img = e2e_map.parent / "query.npy"
+    np.save(img, frame.rgb)
+    cam = frame.camera
+    code = textwrap.dedent(
+        f"""
+        import sys, numpy as np
+        from splatloc_rt import Localizer, LocalizerOptions, Camera
+        cam = Camera.pinhole({cam.fx}, {cam.fy}, {cam.cx}, {cam.cy}, {cam.width},
+                             {cam.height})
+        with Localizer.from_file({str(e2e_map)!r}, LocalizerOptions()) as loc:
+            res = loc.localize(np.load({str(img)!r}), cam)
+        assert res.success, res.reason
+        bad = [m for m in ("torch", "onnx", "splatloc_train", "splatloc_export")
+               if m in sys.modules]
+        assert not bad, bad
+        print("ok")
+        """
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr

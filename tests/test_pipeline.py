@@ -1,0 +1,111 @@
+"""Train -> workspace -> export -> map, end to end on the tiny generated scene."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from e2e import E2E_CONFIG_OVERRIDES, e2e_train_config
+
+from splatloc_rt.mapfile import MapFile
+from splatloc_train.train import one_per_voxel, train
+from splatloc_train.workspace import Workspace, WorkspaceError
+
+
+def test_training_writes_every_stage(e2e_scene, e2e_workspace):
+    ws_path, summary, _ = e2e_workspace
+    ws = Workspace.open(ws_path)
+    st = summary["stages"]
+    n_kf = len(range(0, len(e2e_scene.train), 5))
+    assert set(st) == {"observe", "field", "landmarks", "keyframes"}
+    assert st["observe"]["keyframes"] == n_kf and st["observe"]["key_points"] > 500
+    assert st["field"]["holdout_cosine"] > 0.85  # 3 epochs; the fast preset: 0.98
+    assert st["landmarks"]["landmarks"] == E2E_CONFIG_OVERRIDES["landmarks"]
+    lm = ws.load_arrays("landmarks")
+    kp = ws.load_arrays("keypoints")
+    # landmarks are key points, at most one per 2 cm voxel
+    assert np.all(kp["is_key"][lm["point_index"]])
+    vox = np.floor(lm["xyz"] / 0.02).astype(np.int64)
+    assert len(np.unique(vox, axis=0)) == len(vox)
+    kf = ws.load_arrays("keyframes")
+    assert kf["global_descriptors"].shape == (n_kf, 16 * 128)
+    assert kf["visible_offsets"][-1] == len(kf["visible_indices"]) > 0
+
+
+def test_rerun_skips_finished_stages(e2e_scene, e2e_workspace):
+    ws_path, _, _ = e2e_workspace
+    lines: list[str] = []
+    train(e2e_scene, ws_path, e2e_train_config(), progress=False, log=lines.append)
+    assert sum("up to date, skipped" in ln for ln in lines) == 4
+
+
+def test_one_per_voxel_keeps_the_best():
+    pts = np.array([[0.001, 0, 0], [0.005, 0.001, 0], [0.03, 0, 0], [0.031, 0, 0]])
+    keep = one_per_voxel(pts, np.array([1.0, 2.0, 0.5, 0.1]), 0.02)
+    assert keep.tolist() == [1, 2]
+
+
+def test_exported_map_holds_the_workspace(e2e_scene, e2e_workspace, e2e_map):
+    ws = Workspace.open(e2e_workspace[0])
+    lm = ws.load_arrays("landmarks")
+    with MapFile.open(e2e_map) as m:
+        assert m.landmarks.count == len(lm["xyz"])
+        err = np.abs(m.landmarks.positions() - lm["xyz"]).max()
+        assert err <= np.abs(m.landmarks.step).max()  # within one quantization step
+        assert m.descriptors.dim == 128 and m.decoder is not None
+        assert m.keyframes.count == len(range(0, len(e2e_scene.train), 5))
+        assert m.extractor.model_name == "aliked-n16"
+        assert m.size < 8_000_000
+
+
+def test_decoder_graph_matches_the_field(e2e_workspace, e2e_map):
+    from splatloc_export.onnx_decoder import run_decoder
+    from splatloc_train.train import load_field
+
+    field = load_field(Workspace.open(e2e_workspace[0]))
+    with MapFile.open(e2e_map) as m:
+        xyz = m.landmarks.positions().astype(np.float32)
+        onnx_desc = run_decoder(bytes(m.decoder.model), xyz)
+        baked = m.descriptors.decode()
+    torch_desc = field.predict(xyz)
+    cos = (onnx_desc * torch_desc).sum(1)
+    assert cos.min() > 1 - 1e-4
+    # baked descriptors are the workspace's fused ones, stored as fp16
+    fused = Workspace.open(e2e_workspace[0]).load_arrays("landmarks")["descriptors"]
+    assert np.abs(baked - fused.astype(np.float32)).max() < 1e-3
+
+
+def test_inspect_and_export_cli(e2e_workspace, e2e_map, tmp_path):
+    from splatloc_export.cli import main as export_main
+    from splatloc_export.ply import read_ply_vertices
+
+    out = subprocess.run(
+        [sys.executable, "-m", "splatloc_rt.inspect_cli", str(e2e_map)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    for section in ("landmarks", "descriptors", "extractor", "keyframes"):
+        assert section in out
+    ply = tmp_path / "lm.ply"
+    assert (
+        export_main(
+            [str(e2e_workspace[0]), str(tmp_path / "m.slmap"), "--emit-ply", str(ply)]
+        )
+        == 0
+    )
+    v = read_ply_vertices(ply)
+    assert len(v) == E2E_CONFIG_OVERRIDES["landmarks"]
+    assert {"x", "f_dc_0", "opacity", "scale_0", "rot_0", "saliency"} <= set(
+        v.dtype.names
+    )
+
+
+def test_export_refuses_partial_workspace(tmp_path, capsys):
+    from splatloc_export.cli import main as export_main
+
+    Workspace.create(tmp_path / "ws")
+    assert export_main([str(tmp_path / "ws"), str(tmp_path / "m.slmap")]) == 2
+    assert "no finished stage 'observe'" in capsys.readouterr().err
+    with pytest.raises(WorkspaceError, match="not a workspace"):
+        Workspace.open(tmp_path / "nope")
