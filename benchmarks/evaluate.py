@@ -18,6 +18,7 @@ import numpy as np
 
 from splatloc_rt.geometry import invert_pose, pose_error
 from splatloc_rt.localizer import Localizer, LocalizerOptions
+from splatloc_rt.memory import peak_resident_bytes
 from splatloc_train.data import Sequence, open_dataset
 from splatloc_train.workspace import write_json
 
@@ -104,10 +105,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("eval_out"))
     p.add_argument("--video", action="store_true", help="use localize_for_video")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument(
+        "--descriptors",
+        choices=["auto", "baked", "decoder"],
+        default="auto",
+        help="landmark descriptors from the baked table or the ONNX decoder",
+    )
     a = p.parse_args(argv)
     try:
         seq = open_dataset(a.data, a.format)[a.split]
-        loc = Localizer.from_file(a.map, LocalizerOptions(threads=a.threads))
+        opts = LocalizerOptions(threads=a.threads, descriptors=a.descriptors)
+        loc = Localizer.from_file(a.map, opts)
     except (ValueError, KeyError, FileNotFoundError) as e:
         print(f"splatloc-eval: {e}", file=sys.stderr)
         return 2
@@ -115,6 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     with loc:
         records, summary = evaluate_sequence(loc, seq, video=a.video)
     summary["wall_s"] = time.perf_counter() - t0
+    summary["peak_rss_mb"] = peak_resident_bytes() / 2**20
+    summary["map_bytes"] = Path(a.map).stat().st_size
     write_results(a.out, records, summary)
     print(f"splatloc-eval: {format_summary(summary)}")
     print(

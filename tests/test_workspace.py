@@ -61,3 +61,18 @@ def test_atomic_write_keeps_old_file_on_failure(tmp_path):
         raise RuntimeError("interrupted")
     assert target.read_bytes() == b"old"
     assert [p.name for p in tmp_path.iterdir()] == ["f.bin"]
+
+
+def test_fork_shares_finished_stages(tmp_path):
+    ws = Workspace.create(tmp_path / "ws")
+    f = ws.save_arrays("keypoints", xyz=np.zeros((2, 3)))
+    ws.mark_done("observe", {"a": 1}, [f])
+    g = ws.save_arrays("landmarks", xyz=np.ones((1, 3)))
+    ws.mark_done("landmarks", {"b": 2}, [g])
+    fork = ws.fork(tmp_path / "fork", ("observe",))
+    assert fork.stage_done("observe", {"a": 1})
+    assert not fork.stage_done("landmarks", {"b": 2})
+    assert not (tmp_path / "fork" / "landmarks.npz").exists()
+    assert Workspace.open(tmp_path / "fork").stage_done("observe", {"a": 1})
+    with pytest.raises(WorkspaceError, match="exists"):
+        ws.fork(tmp_path / "fork", ("observe",))

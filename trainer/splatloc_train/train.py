@@ -82,6 +82,9 @@ class TrainConfig:
     distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
     saliency: SaliencyConfig = dataclasses.field(default_factory=SaliencyConfig)
     selection: SelectionConfig = dataclasses.field(default_factory=SelectionConfig)
+    landmark_selection: str = "saliency"
+    """"saliency": SplatLoc's greedy spread by saliency (Algorithm 1); "uniform": a
+    seeded random subset of the candidates (the paper's ablation baseline)."""
     seed: int = 0
     """Seed of point subsampling, surface sampling and field initialisation."""
 
@@ -150,12 +153,14 @@ def _stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
             "selection": d["selection"],
             "landmark_voxel": c.landmark_voxel,
             "landmark_descriptor_k": c.landmark_descriptor_k,
+            "landmark_selection": c.landmark_selection,
         },
         "keyframes": {
             **observe,
             "saliency": d["saliency"],
             "selection": d["selection"],
             "landmark_voxel": c.landmark_voxel,
+            "landmark_selection": c.landmark_selection,
             "codebook_size": c.codebook_size,
             "visibility_tolerance": c.visibility_tolerance,
         },
@@ -357,8 +362,19 @@ def _landmarks(run: _Run) -> dict[str, Any]:
     keep = one_per_voxel(kp["xyz"][cand], sal.total, cfg.landmark_voxel)
     cand = cand[keep]
     sal = Saliency(*(getattr(sal, f.name)[keep] for f in dataclasses.fields(sal)))
-    sel = select_landmarks(kp["xyz"][cand], sal.total, cfg.selection)
-    ids = cand[sel.indices]
+    if cfg.landmark_selection == "saliency":
+        sel = select_landmarks(kp["xyz"][cand], sal.total, cfg.selection)
+        picked, radii = sel.indices, sel.radii
+    elif cfg.landmark_selection == "uniform":
+        n = min(cfg.selection.n_landmarks, len(cand))
+        rng = np.random.default_rng(cfg.seed)
+        picked, radii = np.sort(rng.choice(len(cand), n, replace=False)), np.zeros(1)
+    else:
+        raise ValueError(
+            f"landmark_selection must be 'saliency' or 'uniform', "
+            f"got {cfg.landmark_selection!r}"
+        )
+    ids = cand[picked]
     files = [
         run.ws.save_arrays(
             "landmarks",
@@ -367,21 +383,22 @@ def _landmarks(run: _Run) -> dict[str, Any]:
             descriptors=fused_descriptors(
                 run.ws.load_arrays("samples"), kp["xyz"][ids], cfg.landmark_descriptor_k
             ).astype(np.float16),
-            saliency=sal.total[sel.indices].astype(np.float32),
+            saliency=sal.total[picked].astype(np.float32),
             score=kp["score"][ids],
-            n_views=sal.n_views[sel.indices],
+            n_views=sal.n_views[picked],
         )
     ]
     run.log(
-        f"selected {len(ids)} landmarks from {len(cand)} key points in "
-        f"{len(sel.radii)} passes (first radius {sel.radii[0]:.3f} m)"
+        f"selected {len(ids)} landmarks ({cfg.landmark_selection}) from "
+        f"{len(cand)} candidates in {len(radii)} passes (first radius "
+        f"{radii[0]:.3f} m)"
     )
     return {
         "files": files,
         "landmarks": len(ids),
         "candidates": len(cand),
-        "passes": len(sel.radii),
-        "mean_saliency": float(sal.total[sel.indices].mean()),
+        "passes": len(radii),
+        "mean_saliency": float(sal.total[picked].mean()),
     }
 
 

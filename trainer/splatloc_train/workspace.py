@@ -203,3 +203,25 @@ class Workspace:
 
     def path(self, name: str) -> Path:
         return self.root / name
+
+    def fork(self, root: Path | str, stages: tuple[str, ...]) -> Workspace:
+        """A new workspace at ``root`` sharing this one's finished ``stages`` (files
+        hard-linked, or copied across file systems); later stages are left to run
+        with another config, e.g. for an ablation."""
+        import shutil
+
+        root = Path(root)
+        if root.exists():
+            raise WorkspaceError(f"{root} exists; fork into a new folder")
+        root.mkdir(parents=True)
+        meta = json.loads(json.dumps(self._meta))
+        meta["stages"] = {k: v for k, v in meta["stages"].items() if k in stages}
+        for rec in meta["stages"].values():
+            for name in rec["files"]:
+                try:
+                    os.link(self.root / name, root / name)
+                except OSError:
+                    shutil.copy2(self.root / name, root / name)
+        ws = Workspace(root, meta)
+        ws._save()
+        return ws

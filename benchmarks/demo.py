@@ -1,0 +1,452 @@
+"""``splatloc-demo``: the whole toolkit on the built-in generated room, in one run.
+
+generate the scene -> train the workspace -> export maps -> evaluate our map and the
+baselines on the same test frames (each in its own torch-free process, so peak memory
+is the runtime's) -> latency/memory benchmark -> ``report/index.md`` with figures.
+Every step reuses what a previous run left in ``--out``, so a re-run is quick.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .report import ar_overlay, draw_matches, plot_errors, table
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """One row of the comparison: a workspace config and an export config."""
+
+    name: str
+    """Row label."""
+    description: str
+    """What the row shows."""
+    landmarks: int | None = None
+    """Landmarks to select (None: the preset's); a huge number = all candidates."""
+    selection: str = "saliency"
+    """"saliency" (Algorithm 1) or "uniform" random subsampling."""
+    descriptors: str = "baked"
+    """Export mode: baked / decoder."""
+    precision: str = "fp16"
+    """Baked descriptor storage."""
+    baked_from: str = "fused"
+    """Baked from the fused volume or from the distilled field."""
+    runtime_descriptors: str = "auto"
+    """What the runtime decodes with (auto / baked / decoder)."""
+
+    @property
+    def ws_key(self) -> str:
+        return f"{self.selection}_{self.landmarks or 'default'}"
+
+
+ALL = 10**9
+
+VARIANTS_FULL = (
+    Variant("SplatLoc-rt (ours)", "saliency landmarks, fused descriptors, fp16"),
+    Variant("ours, int8", "as ours, descriptors int8 + scale", precision="int8"),
+    Variant(
+        "ours, field baked",
+        "descriptors baked from the distilled field",
+        baked_from="field",
+    ),
+    Variant(
+        "ours, decoder",
+        "ONNX hash-grid decoder evaluated at run time",
+        descriptors="decoder",
+        runtime_descriptors="decoder",
+    ),
+    Variant(
+        "stored descriptors",
+        "every candidate (one per 2 cm voxel), fp32, "
+        "no selection (PNeRFLoc/hloc-style)",
+        landmarks=ALL,
+        precision="fp32",
+    ),
+    Variant(
+        "saliency 1000", "greedy saliency selection, 1000 landmarks", landmarks=1000
+    ),
+    Variant(
+        "uniform 1000",
+        "uniform random 1000 landmarks",
+        landmarks=1000,
+        selection="uniform",
+    ),
+    Variant("saliency 500", "greedy saliency selection, 500 landmarks", landmarks=500),
+    Variant(
+        "uniform 500",
+        "uniform random 500 landmarks",
+        landmarks=500,
+        selection="uniform",
+    ),
+    Variant(
+        "uniform 5000",
+        "uniform random 5000 landmarks",
+        landmarks=5000,
+        selection="uniform",
+    ),
+)
+VARIANTS_QUICK = (
+    VARIANTS_FULL[0],
+    VARIANTS_FULL[4],
+    VARIANTS_FULL[5],
+    VARIANTS_FULL[6],
+)
+
+
+def log(msg: str) -> None:
+    print(f"[demo {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def step_scene(out: Path, preset: str, seed: int) -> Path:
+    from splatloc_train.synth.generate import generate
+
+    data = out / f"scene_{preset}_{seed}"
+    if (data / "meta.json").exists():
+        log(f"scene {data} exists, reused")
+        return data
+    log(f"generating the {preset!r} scene (seed {seed}) ...")
+    s = generate(data, preset, seed=seed, progress=True)
+    log(f"scene written: {s['frames']} frames at {s['size']}")
+    return data
+
+
+def train_config(preset: str, v: Variant | None = None):
+    from splatloc_train.train import PRESETS
+
+    cfg = PRESETS["fast"]
+    if preset == "tiny":  # a CI-sized scene: smaller field, fewer landmarks
+        cfg = dataclasses.replace(
+            cfg,
+            surface_samples=40_000,
+            selection=dataclasses.replace(cfg.selection, n_landmarks=1000),
+        )
+    if v is not None:
+        if v.landmarks is not None:
+            cfg = dataclasses.replace(
+                cfg,
+                selection=dataclasses.replace(cfg.selection, n_landmarks=v.landmarks),
+            )
+        cfg = dataclasses.replace(cfg, landmark_selection=v.selection)
+    return cfg
+
+
+def step_train(out: Path, data: Path, preset: str, variants) -> dict[str, Path]:
+    from splatloc_train.data import open_dataset
+    from splatloc_train.train import train
+    from splatloc_train.workspace import Workspace
+
+    ds = open_dataset(data)
+    base = out / "ws"
+    log("training the workspace (resumable; finished stages are skipped) ...")
+    summary = train(ds, base, train_config(preset), progress=True, log=log)
+    spaces = {"saliency_default": base}
+    for v in variants:
+        if v.ws_key in spaces:
+            continue
+        ws_path = out / f"ws_{v.ws_key}"
+        if not ws_path.exists():
+            Workspace.open(base).fork(ws_path, ("observe", "field"))
+        log(f"landmark variant {v.ws_key} ...")
+        train(ds, ws_path, train_config(preset, v), progress=False, log=lambda m: None)
+        spaces[v.ws_key] = ws_path
+    (out / "train_summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    return spaces
+
+
+def step_export(out: Path, spaces: dict[str, Path], variants) -> dict[str, Path]:
+    from splatloc_export.export import ExportConfig, export_map
+
+    maps = {}
+    (out / "maps").mkdir(exist_ok=True)
+    for v in variants:
+        key = f"{v.ws_key}_{v.descriptors}_{v.precision}_{v.baked_from}"
+        path = out / "maps" / f"{key}.slmap"
+        src = spaces[v.ws_key]
+        if (
+            not path.exists()
+            or path.stat().st_mtime < (src / "workspace.json").stat().st_mtime
+        ):
+            log(f"exporting {path.name} ...")
+            export_map(
+                src,
+                path,
+                ExportConfig(
+                    descriptors=v.descriptors,
+                    precision=v.precision,
+                    baked_from=v.baked_from,
+                ),
+            )
+        maps[v.name] = path
+    return maps
+
+
+def run_eval(map_path: Path, data: Path, dest: Path, descriptors: str) -> dict:
+    """Evaluate in a fresh process: its peak RSS is the torch-free runtime's."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "benchmarks.evaluate",
+        str(map_path),
+        str(data),
+        "--out",
+        str(dest),
+        "--descriptors",
+        descriptors,
+    ]
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    return json.loads((dest / "summary.json").read_text())
+
+
+def run_sift_eval(data: Path, dest: Path) -> dict | None:
+    cmd = [
+        sys.executable,
+        "-m",
+        "benchmarks.baselines.evaluate_sift",
+        str(data),
+        "--out",
+        str(dest),
+    ]
+    try:
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    except (subprocess.CalledProcessError, FileNotFoundError) as e:
+        log(f"classical SIFT baseline unavailable: {e}")
+        return None
+    return json.loads((dest / "summary.json").read_text())
+
+
+def load_records(dest: Path) -> list[dict]:
+    return [json.loads(ln) for ln in (dest / "frames.jsonl").read_text().splitlines()]
+
+
+def make_figures(out: Path, data: Path, main_map: Path, rec: list[dict]) -> list[str]:
+    """Error plot, matched keypoints and AR overlays for three test frames."""
+    from splatloc_rt.geometry import invert_pose
+    from splatloc_rt.localizer import Localizer
+    from splatloc_rt.mapfile import MapFile
+    from splatloc_train.data import open_dataset
+
+    rep = out / "report"
+    plot_errors(rec, rep / "errors.png", "SplatLoc-rt on the test trajectory")
+    seq = open_dataset(data).test
+    with MapFile.open(main_map) as m:
+        xyz = m.landmarks.positions()
+    anchor = np.median(xyz, axis=0)  # the virtual object sits mid-room
+    picks = np.linspace(0, len(seq) - 1, 3).astype(int)
+    names = []
+    with Localizer.from_file(main_map) as loc:
+        for i in picks:
+            f = seq[int(i)]
+            res = loc.localize(f.rgb, f.camera)
+            draw_matches(f.rgb, res.inliers, rep / f"matches_{i}.png")
+            ar_overlay(
+                f.rgb,
+                f.camera,
+                res.cam_from_world if res.success else None,
+                invert_pose(f.T_wc),
+                anchor,
+                rep / f"ar_{i}.png",
+            )
+            names.append(str(i))
+    return names
+
+
+def write_index(out: Path, rows: list[dict], bench: dict, figs: list[str], meta: dict):
+    cols = [
+        ("method", "name", ""),
+        ("map MB", "map_mb", ".2f"),
+        ("landmarks", "landmarks", ""),
+        ("median cm", "median_t_cm", ".2f"),
+        ("median deg", "median_r_deg", ".3f"),
+        ("1cm/1°", "r1", ".1f"),
+        ("2cm/2°", "r2", ".1f"),
+        ("5cm/5°", "r5", ".1f"),
+        ("localized %", "loc", ".1f"),
+        ("extract ms", "extract", ".0f"),
+        ("other stages ms", "other", ".1f"),
+        ("total ms", "total", ".0f"),
+        ("peak RSS MB", "rss", ".0f"),
+    ]
+    st = bench["settings"][max(bench["settings"], key=int)]["latency_ms"]
+    lat_rows = [
+        {"stage": k, "median": v["median"], "p90": v["p90"], "p99": v["p99"]}
+        for k, v in st.items()
+    ]
+    text = [
+        "# SplatLoc toolkit — demo report",
+        "",
+        f"Scene: generated `{meta['preset']}` preset (seed {meta['seed']}), "
+        f"{meta['train_frames']} training frames, {meta['test_frames']} held-out test "
+        f"frames from a separate trajectory. Every method below localizes the same "
+        f"test frames; a failure counts as an infinite error (never dropped). "
+        f"Made by `splatloc-demo` on {time.strftime('%Y-%m-%d')} on a 2-core CPU "
+        f"machine; timings are medians.",
+        "",
+        "## Our map against the baselines",
+        "",
+        table(rows, cols),
+        "",
+        "Method notes:",
+        "",
+        *[f"- **{r['name']}**: {r['description']}" for r in rows],
+        "",
+        "## Errors along the test trajectory",
+        "",
+        "![errors](errors.png)",
+        "",
+        "## Latency of our map (per stage, one process, 640x480 or the map's size)",
+        "",
+        table(
+            lat_rows,
+            [
+                ("stage", "stage", ""),
+                ("median ms", "median", ".1f"),
+                ("p90 ms", "p90", ".1f"),
+                ("p99 ms", "p99", ".1f"),
+            ],
+        ),
+        "",
+        f"Start-up: map open + validation {bench['startup']['map_open_ms']:.1f} ms, "
+        f"localizer creation {bench['startup']['localizer_create_ms']:.0f} ms, first "
+        f"frame {bench['startup']['first_frame_ms']:.0f} ms. Peak resident memory of "
+        f"the benchmark process (three localizers): {bench['peak_rss_mb']:.0f} MB.",
+        "",
+        "![latency vs accuracy](latency_accuracy.png)",
+        "",
+        "## Matches on test frames",
+        "",
+        "Green: PnP inliers; red: matches RANSAC rejected.",
+        "",
+        *[f"![matches {i}](matches_{i}.png)" for i in figs],
+        "",
+        "## AR overlay",
+        "",
+        "A virtual cube placed in the room, drawn with the estimated pose (left) and "
+        "the ground-truth pose (right).",
+        "",
+        *[f"![ar {i}](ar_{i}.png)" for i in figs],
+        "",
+    ]
+    (out / "report" / "index.md").write_text("\n".join(text))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="splatloc-demo",
+        description="Generate a room, map it, export it, localize its held-out test "
+        "trajectory with our map and the baselines, and write a report.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--out", type=Path, default=Path("demo_out"))
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="the tiny scene and four variants (about 3 minutes)",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    t0 = time.perf_counter()
+    preset = "tiny" if a.quick else "room"
+    variants = VARIANTS_QUICK if a.quick else VARIANTS_FULL
+    out = a.out
+    (out / "report").mkdir(parents=True, exist_ok=True)
+    data = step_scene(out, preset, a.seed)
+    spaces = step_train(out, data, preset, variants)
+    maps = step_export(out, spaces, variants)
+    rows = []
+    for v in variants:
+        log(f"evaluating {v.name} ...")
+        dest = out / "eval" / v.name.replace(" ", "_").replace(",", "")
+        s = run_eval(maps[v.name], data, dest, v.runtime_descriptors)
+        rows.append(_row(v.name, v.description, s, _landmarks(maps[v.name])))
+    log("evaluating the classical SIFT baseline ...")
+    sift = run_sift_eval(data, out / "eval" / "sift")
+    if sift is not None:
+        rows.append(
+            _row(
+                "classical SIFT",
+                "OpenCV SIFT + PnP on depth-lifted keyframe keypoints",
+                sift,
+                None,
+            )
+        )
+    log("latency / memory benchmark ...")
+    main_map = maps[variants[0].name]
+    cmd = [
+        sys.executable,
+        "-m",
+        "benchmarks.bench_localize",
+        str(main_map),
+        str(data),
+        "--frames",
+        "30",
+        "--out",
+        str(out / "bench"),
+    ]
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    bench = json.loads((out / "bench" / "summary.json").read_text())
+    (out / "report" / "latency_accuracy.png").write_bytes(
+        (out / "bench" / "latency_accuracy.png").read_bytes()
+    )
+    main_eval = out / "eval" / variants[0].name.replace(" ", "_").replace(",", "")
+    figs = make_figures(out, data, main_map, load_records(main_eval))
+    from splatloc_train.data import open_dataset
+
+    ds = open_dataset(data)
+    meta = {
+        "preset": preset,
+        "seed": a.seed,
+        "train_frames": len(ds.train),
+        "test_frames": len(ds.test),
+    }
+    write_index(out, rows, bench, figs, meta)
+    (out / "report" / "results.json").write_text(json.dumps(rows, indent=2))
+    r = rows[0]
+    log(
+        f"done in {time.perf_counter() - t0:.0f} s: ours {r['map_mb']:.2f} MB, median "
+        f"{r['median_t_cm']:.2f} cm / {r['median_r_deg']:.3f} deg, 5cm/5deg "
+        f"{r['r5']:.1f}%, {r['total']:.0f} ms per frame"
+    )
+    print(f"report: {out / 'report' / 'index.md'}")
+    return 0
+
+
+def _landmarks(path: Path) -> int:
+    from splatloc_rt.mapfile import MapFile
+
+    with MapFile.open(path) as m:
+        return m.landmarks.count
+
+
+def _row(name: str, description: str, s: dict, landmarks: int | None) -> dict:
+    other = sum(
+        s.get(f"median_ms_{k}", 0.0)
+        for k in ("retrieve", "cull", "decode", "match", "pnp")
+    )
+    return {
+        "name": name,
+        "description": description,
+        "map_mb": s.get("map_bytes", 0) / 1e6,
+        "landmarks": landmarks,
+        "median_t_cm": s["median_t_cm"],
+        "median_r_deg": s["median_r_deg"],
+        "r1": 100 * s["recall_1cm_1deg"],
+        "r2": 100 * s["recall_2cm_2deg"],
+        "r5": 100 * s["recall_5cm_5deg"],
+        "loc": 100 * s["localized"],
+        "extract": s.get("median_ms_extract"),
+        "other": other,
+        "total": s.get("median_ms_total"),
+        "rss": s.get("peak_rss_mb"),
+    }
+
+
+if __name__ == "__main__":
+    sys.exit(main())

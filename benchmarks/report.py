@@ -1,0 +1,158 @@
+"""Figures and the Markdown report of the demo: errors along the test trajectory,
+matched keypoints on query frames, and the AR overlay (a virtual object drawn with
+the estimated pose next to the ground-truth one)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from splatloc_rt.camera import Camera
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_errors(records: list[dict], path: Path, title: str) -> None:
+    """Translation (cm) and rotation (deg) error per test frame; failures in red."""
+    plt = _plt()
+    t = np.array([r["t_err_m"] for r in records]) * 100
+    r = np.array([r["r_err_deg"] for r in records])
+    x = np.arange(len(t))
+    fail = ~np.isfinite(t)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 4.2), dpi=110, sharex=True)
+    for ax, v, unit in ((axes[0], t, "cm"), (axes[1], r, "deg")):
+        ok = np.isfinite(v)
+        ax.semilogy(x[ok], np.maximum(v[ok], 1e-3), ".-", lw=0.8, ms=3)
+        top = np.nanmax(np.where(ok, v, np.nan)) if ok.any() else 1.0
+        ax.scatter(
+            x[fail],
+            np.full(fail.sum(), max(top, 1.0) * 2),
+            c="r",
+            marker="x",
+            s=18,
+            label="not localized" if fail.any() else None,
+        )
+        ax.set_ylabel(f"error, {unit}")
+        ax.grid(alpha=0.3, which="both")
+    if fail.any():
+        axes[0].legend(loc="upper right", fontsize=8)
+    axes[1].set_xlabel("test frame")
+    axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def draw_matches(image: np.ndarray, rows: np.ndarray | None, path: Path) -> None:
+    """Query keypoints that matched a landmark: green = PnP inlier, red = outlier."""
+    canvas = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    if rows is not None:
+        for u, v, _, inlier in rows:
+            color = (60, 200, 60) if inlier > 0 else (40, 40, 230)
+            cv2.circle(canvas, (round(u), round(v)), 3, color, -1, cv2.LINE_AA)
+    cv2.imwrite(str(path), canvas)
+
+
+def _cube(centre: np.ndarray, size: float) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    c = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    pts = centre + (c - 0.5) * size
+    edges = [
+        (a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1
+    ]
+    return pts, edges
+
+
+def _draw_object(canvas, camera: Camera, cam_from_world, centre, size, color) -> None:
+    pts, edges = _cube(centre, size)
+    pc = pts @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+    if np.any(pc[:, 2] <= 0.05):
+        return
+    uv, _ = camera.project(pc)
+    for a, b in edges:
+        cv2.line(
+            canvas,
+            tuple(np.round(uv[a]).astype(int)),
+            tuple(np.round(uv[b]).astype(int)),
+            color,
+            2,
+            cv2.LINE_AA,
+        )
+    o = uv[0]
+    for axis, col in zip(
+        range(3), [(0, 0, 255), (0, 255, 0), (255, 0, 0)], strict=True
+    ):
+        tip = centre - size / 2 + np.eye(3)[axis] * size * 0.9
+        tc = tip @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+        tu, _ = camera.project(tc[None])
+        cv2.line(
+            canvas,
+            tuple(np.round(o).astype(int)),
+            tuple(np.round(tu[0]).astype(int)),
+            col,
+            1,
+            cv2.LINE_AA,
+        )
+
+
+def ar_overlay(
+    image: np.ndarray,
+    camera: Camera,
+    est_cam_from_world: np.ndarray | None,
+    gt_cam_from_world: np.ndarray,
+    anchor: np.ndarray,
+    path: Path,
+    size: float = 0.3,
+) -> None:
+    """Side by side: the virtual cube placed at ``anchor`` drawn with the estimated
+    pose (left, cyan) and the ground-truth pose (right, magenta)."""
+    left = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    right = left.copy()
+    if est_cam_from_world is not None:
+        _draw_object(left, camera, est_cam_from_world, anchor, size, (255, 220, 0))
+    else:
+        cv2.putText(
+            left,
+            "not localized",
+            (10, 30),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.8,
+            (0, 0, 255),
+            2,
+            cv2.LINE_AA,
+        )
+    _draw_object(right, camera, gt_cam_from_world, anchor, size, (255, 0, 255))
+    for img, text in ((left, "estimated pose"), (right, "ground truth")):
+        cv2.putText(
+            img,
+            text,
+            (10, img.shape[0] - 12),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.6,
+            (255, 255, 255),
+            2,
+            cv2.LINE_AA,
+        )
+    cv2.imwrite(str(path), np.concatenate([left, right], axis=1))
+
+
+def table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
+    """Markdown table: columns are (header, key, format)."""
+    head = "| " + " | ".join(h for h, _, _ in columns) + " |"
+    sep = "|" + "---|" * len(columns)
+    body = []
+    for r in rows:
+        cells = []
+        for _, key, fmt in columns:
+            v = r.get(key)
+            cells.append("–" if v is None else format(v, fmt) if fmt else str(v))
+        body.append("| " + " | ".join(cells) + " |")
+    return "\n".join([head, sep, *body])
