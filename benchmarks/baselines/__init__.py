@@ -1,0 +1,1 @@
+"""Baselines evaluated beside our map on the same scene and test frames."""
