@@ -3,7 +3,9 @@
 Parameters are stored unconstrained (log-scales, opacity and score logits, SH
 degree-0 colour as in the INRIA PLY's ``f_dc``) and activated for rendering. Key
 Gaussians, spawned at salient pixels, keep their centres: the render path detaches
-their means, so no optimizer can move them, while their other attributes train.
+their means, so no optimizer can move them, while their other attributes train. Each
+Gaussian also keeps its ``marker``, the extractor score of its spawning pixel (fixed;
+the official code's ``marker``), which sets the key-Gaussian scale regularizer.
 """
 
 from __future__ import annotations
@@ -36,6 +38,10 @@ class GaussianInitConfig:
     """Initial opacity of every new Gaussian."""
     score_eps: float = 1e-3
     """Initial landmark scores are clipped to [eps, 1 - eps] before the logit."""
+    initial_score: float | None = None
+    """Initial learned landmark score: None starts from the spawning pixel's score, a
+    number starts every Gaussian there (the official code's ``kp_score`` starts at
+    0.5). The marker is the spawning score either way."""
 
     def __post_init__(self) -> None:
         if not 0 < self.sample_fraction <= 1:
@@ -48,14 +54,20 @@ class GaussianInitConfig:
             raise ValueError(f"opacity must be in (0, 1), got {self.opacity}")
         if not 0 < self.score_eps < 0.5:
             raise ValueError(f"score_eps must be in (0, 0.5), got {self.score_eps}")
+        if self.initial_score is not None and not 0 < self.initial_score < 1:
+            raise ValueError(
+                f"initial_score must be None or in (0, 1), got {self.initial_score}"
+            )
 
 
-_FIELDS = ("means", "quats", "log_scales", "opacity_logits", "sh0", "score_logits")
+PARAM_NAMES = ("means", "quats", "log_scales", "opacity_logits", "sh0", "score_logits")
+"""The trainable fields, stored unconstrained, in a fixed order."""
 
 
 class GaussianModel(torch.nn.Module):
     """N Gaussians: position, rotation (w, x, y, z), log-scale, opacity logit, SH0
-    colour and landmark-score logit, plus a key flag per Gaussian."""
+    colour and landmark-score logit, plus a key flag and a spawning score (marker)
+    per Gaussian."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -66,6 +78,7 @@ class GaussianModel(torch.nn.Module):
         self.sh0 = torch.nn.Parameter(torch.zeros(0, 3))
         self.score_logits = torch.nn.Parameter(torch.zeros(0))
         self.register_buffer("is_key", torch.zeros(0, dtype=torch.bool))
+        self.register_buffer("marker", torch.zeros(0))
 
     def __len__(self) -> int:
         return self.means.shape[0]
@@ -79,9 +92,11 @@ class GaussianModel(torch.nn.Module):
         is_key: np.ndarray,
         opacity: float,
         score_eps: float = GaussianInitConfig.score_eps,
+        initial_score: float | None = None,
     ) -> None:
         """Append isotropic Gaussians: world points [M, 3], colours [M, 3] in [0, 1],
-        scales [M] metres, landmark scores [M] in [0, 1], key flags [M].
+        scales [M] metres, spawning scores [M] in [0, 1] (the markers, and the
+        initial learned scores unless ``initial_score`` is given), key flags [M].
 
         New Parameters replace the old ones: rebuild (or extend) the optimizer.
         """
@@ -99,7 +114,8 @@ class GaussianModel(torch.nn.Module):
         if m and not np.all(np.asarray(scales) > 0):
             raise ValueError("scales must be > 0 metres")
         f32 = torch.float32
-        score = np.clip(np.asarray(scores, np.float64), score_eps, 1 - score_eps)
+        start = scores if initial_score is None else np.full(m, initial_score)
+        score = np.clip(np.asarray(start, np.float64), score_eps, 1 - score_eps)
         new = {
             "means": torch.as_tensor(np.asarray(points), dtype=f32),
             "quats": torch.tensor([1.0, 0.0, 0.0, 0.0]).repeat(m, 1),
@@ -110,10 +126,48 @@ class GaussianModel(torch.nn.Module):
             "sh0": (torch.as_tensor(np.asarray(colours), dtype=f32) - 0.5) / SH_C0,
             "score_logits": torch.as_tensor(np.log(score / (1 - score)), dtype=f32),
         }
-        for name in _FIELDS:
+        for name in PARAM_NAMES:
             old = getattr(self, name).detach()
             setattr(self, name, torch.nn.Parameter(torch.cat([old, new[name]])))
         self.is_key = torch.cat([self.is_key, torch.as_tensor(is_key, dtype=bool)])
+        self.marker = torch.cat([self.marker, torch.as_tensor(scores, dtype=f32)])
+
+    @classmethod
+    def from_tensors(
+        cls, is_key: torch.Tensor, marker: torch.Tensor, **params: torch.Tensor
+    ) -> GaussianModel:
+        """A model from raw (unactivated) parameters named as its fields."""
+        if set(params) != set(PARAM_NAMES):
+            raise ValueError(
+                f"params must be exactly {PARAM_NAMES}, got {sorted(params)}"
+            )
+        n = len(params["means"])
+        model = cls()
+        for name in PARAM_NAMES:
+            t = torch.as_tensor(params[name], dtype=torch.float32)
+            want = getattr(model, name).shape[1:]
+            if t.shape[1:] != want or len(t) != n:
+                raise ValueError(f"{name} must have shape {(n, *want)}, got {t.shape}")
+            setattr(model, name, torch.nn.Parameter(t))
+        model.is_key = torch.as_tensor(is_key, dtype=torch.bool).reshape(n)
+        model.marker = torch.as_tensor(marker, dtype=torch.float32).reshape(n)
+        return model
+
+    def reindex(self, index: torch.Tensor) -> None:
+        """Keep, drop or duplicate Gaussians: row i becomes old row ``index[i]``.
+
+        The densification primitive (prune = a subset, clone/split = repeated rows
+        that the caller then edits). New Parameters replace the old ones.
+        """
+        index = torch.as_tensor(index, dtype=torch.int64)
+        if index.dim() != 1 or (
+            len(index) and not (0 <= int(index.min()) <= int(index.max()) < len(self))
+        ):
+            raise ValueError(f"index must be a 1-D tensor of rows in [0, {len(self)})")
+        for name in PARAM_NAMES:
+            setattr(self, name, torch.nn.Parameter(getattr(self, name).detach()[index]))
+        self.is_key = self.is_key[index]
+        self.marker = self.marker[index]
 
     def add_frame(
         self,
@@ -168,6 +222,7 @@ class GaussianModel(torch.nn.Module):
             np.arange(len(idx)) < n_key,
             config.opacity,
             config.score_eps,
+            config.initial_score,
         )
         return n_key, n_other
 
