@@ -9,45 +9,27 @@ still and is the default.
 
 from __future__ import annotations
 
-import logging
-import warnings
-
 import numpy as np
 
-OPSET = 18
+from .onnx_export import export_module
+
 INPUT_NAME = "xyz"
 OUTPUT_NAME = "descriptors"
 
 
 def export_decoder(field) -> bytes:
     """Serialised ONNX graph of a :class:`splatloc_train.field.DescriptorField`."""
-    import onnx
     import torch
 
     field = field.eval()
     example = torch.zeros(64, 3, dtype=torch.float32) + field.box_min
-    batch = torch.export.Dim("batch", min=1)
-    quiet = logging.getLogger("torch.onnx")
-    level = quiet.level
-    quiet.setLevel(logging.ERROR)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            program = torch.onnx.export(
-                field,
-                (example,),
-                dynamo=True,
-                opset_version=OPSET,
-                external_data=False,
-                input_names=[INPUT_NAME],
-                output_names=[OUTPUT_NAME],
-                dynamic_shapes=({0: batch},),
-                verbose=False,
-            )
-    finally:
-        quiet.setLevel(level)
-    model = program.model_proto
-    onnx.checker.check_model(model)
+    model = export_module(
+        field,
+        (example,),
+        input_names=[INPUT_NAME],
+        output_names=[OUTPUT_NAME],
+        dynamic_shapes=({0: torch.export.Dim("batch", min=1)},),
+    )
     return model.SerializeToString()
 
 

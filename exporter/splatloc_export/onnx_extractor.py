@@ -10,16 +10,14 @@ the size is fixed, which lets the exporter fold every shape computation.
 from __future__ import annotations
 
 import json
-import logging
 import os
-import warnings
 
 import numpy as np
 
 from splatloc_rt.extract import INPUT_NAME, OUTPUT_NAMES
 
-OPSET = 18
-"""ONNX opset of the graph (GridSample-based deformable conv needs no newer op)."""
+from .onnx_export import export_module
+
 LICENSE_NOTICE = (
     "ALIKED weights: BSD-3-Clause, Copyright (c) 2022, Zhao Xiaoming; "
     "see LICENSES/ALIKED-BSD-3.txt"
@@ -70,26 +68,9 @@ def export_extractor(
     )
     module = AlikedExtractor.pretrained(name, config)
     example = torch.from_numpy(_example_image(int(height), int(width)))
-    # The exporter warns about every torchvision op it cannot find; none is used.
-    quiet = logging.getLogger("torch.onnx")
-    level = quiet.level
-    quiet.setLevel(logging.ERROR)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            program = torch.onnx.export(
-                module,
-                (example,),
-                dynamo=True,
-                opset_version=OPSET,
-                external_data=False,
-                input_names=[INPUT_NAME],
-                output_names=list(OUTPUT_NAMES),
-                verbose=False,
-            )
-    finally:
-        quiet.setLevel(level)
-    model = program.model_proto
+    model = export_module(
+        module, (example,), input_names=[INPUT_NAME], output_names=list(OUTPUT_NAMES)
+    )
     metadata = {
         "model": name,
         "weights_sha256": WEIGHTS_SHA256[name],
