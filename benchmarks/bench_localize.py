@@ -110,6 +110,7 @@ def run(
     mem = {name: loc.memory_report() for name, loc in locs.items()}
     for loc in locs.values():
         loc.close()
+    arena = memory_sweep(map_path, data, split, min(len(idx), 10))
     assert "torch" not in sys.modules, "the runtime benchmark must not load torch"
     summary: dict = {
         "map": str(map_path),
@@ -118,7 +119,8 @@ def run(
         "startup": start,
         "peak_rss_mb": peak_resident_bytes() / 2**20,
         "rss_before_mb": rss0 / 2**20,
-        "memory_report_1024": mem[max(keypoints)],
+        "memory_report": mem[max(keypoints)],
+        "memory_arena": arena,
         "settings": {},
     }
     for k in keypoints:
@@ -138,6 +140,51 @@ def run(
     (out / "report.md").write_text(report_markdown(summary))
     plot_latency_accuracy(summary, out / "latency_accuracy.png")
     return summary
+
+
+def probe_memory(map_path: Path, data: Path, split: str, frames: int, arena: bool):
+    """One localizer in this (fresh) process: steady resident and peak memory and
+    median latency, with onnxruntime's memory arena on or off."""
+    seq = open_dataset(data)[split]
+    idx = np.linspace(0, len(seq) - 1, min(frames, len(seq))).astype(int)
+    imgs = [seq[int(i)] for i in idx]
+    base = resident_bytes()
+    opts = LocalizerOptions(memory_arena=arena)
+    with Localizer.from_file(map_path, opts) as loc:
+        loc.localize(imgs[0].rgb, imgs[0].camera)
+        ms = [loc.localize(f.rgb, f.camera).timings_ms["total"] for f in imgs]
+        steady = resident_bytes()
+    return {
+        "memory_arena": arena,
+        "baseline_mb": base / 2**20,
+        "steady_mb": steady / 2**20,
+        "peak_mb": peak_resident_bytes() / 2**20,
+        "median_ms": float(np.median(ms)),
+    }
+
+
+def memory_sweep(map_path: Path, data: Path, split: str, frames: int) -> list[dict]:
+    """:func:`probe_memory` with the arena on and off, each in its own process."""
+    import subprocess
+
+    out = []
+    for arena in (True, False):
+        cmd = [
+            sys.executable,
+            "-m",
+            "benchmarks.bench_localize",
+            str(map_path),
+            str(data),
+            "--split",
+            split,
+            "--frames",
+            str(frames),
+            "--probe-arena",
+            str(int(arena)),
+        ]
+        res = subprocess.run(cmd, check=True, capture_output=True, text=True)
+        out.append(json.loads(res.stdout.strip().splitlines()[-1]))
+    return out
 
 
 def report_markdown(s: dict) -> str:
@@ -173,6 +220,18 @@ def report_markdown(s: dict) -> str:
             f"| {k} | {a['median_t_cm']:.2f} | {a['median_r_deg']:.3f} | "
             f"{100 * a['recall_1cm_1deg']:.1f}% | {100 * a['recall_5cm_5deg']:.1f}% | "
             f"{100 * a['localized']:.1f}% |"
+        )
+    lines += [
+        "",
+        "One localizer per process (fresh), onnxruntime memory arena on and off:",
+        "",
+        "| memory arena | steady resident MB | peak MB | median ms |",
+        "|---|---|---|---|",
+    ]
+    for m in s["memory_arena"]:
+        lines.append(
+            f"| {'on' if m['memory_arena'] else 'off'} | {m['steady_mb']:.0f} | "
+            f"{m['peak_mb']:.0f} | {m['median_ms']:.0f} |"
         )
     lines += ["", "![latency vs accuracy](latency_accuracy.png)", ""]
     return "\n".join(lines)
@@ -219,7 +278,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--keypoints", type=int, nargs="+", default=[256, 512, 1024])
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", type=Path, default=Path("bench_out"))
+    p.add_argument(
+        "--probe-arena", type=int, choices=[0, 1], default=None, help=argparse.SUPPRESS
+    )  # internal: one memory probe, JSON out
     a = p.parse_args(argv)
+    if a.probe_arena is not None:
+        print(
+            json.dumps(
+                probe_memory(a.map, a.data, a.split, a.frames, bool(a.probe_arena))
+            )
+        )
+        return 0
     s = run(
         a.map,
         a.data,

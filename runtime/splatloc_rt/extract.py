@@ -96,9 +96,13 @@ class Extractor:
         onnx_bytes: bytes,
         threads: int = 2,
         providers: tuple[str, ...] = ("CPUExecutionProvider",),
+        memory_arena: bool = True,
     ) -> Extractor:
         """Session on a serialised graph, with ``threads`` intra-op threads, no
         spinning (idle threads would steal the shared cores) and explicit providers.
+        ``memory_arena=False`` frees activations after each run instead of keeping
+        onnxruntime's arena: resident memory after a 640x480 n16 frame drops from
+        ~320 MB to ~85 MB at some latency cost (``benchmarks/bench_localize.py``).
         """
         import onnxruntime as ort
 
@@ -123,6 +127,8 @@ class Extractor:
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
         opts.log_severity_level = 3
+        opts.enable_cpu_mem_arena = bool(memory_arena)
+        opts.enable_mem_pattern = bool(memory_arena)
         try:
             session = ort.InferenceSession(
                 bytes(onnx_bytes), sess_options=opts, providers=list(providers)

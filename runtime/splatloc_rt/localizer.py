@@ -63,6 +63,9 @@ class LocalizerOptions:
     """Largest mean inlier reprojection error to accept a pose."""
     threads: int = 2
     """Threads for onnxruntime (intra-op) and OpenCV."""
+    memory_arena: bool = True
+    """Keep onnxruntime's memory arena between frames (faster; False frees the
+    extractor's activations after each frame, ~4x less resident memory)."""
     latency_budget_ms: float | None = None
     """Per-frame target; when exceeded the next frames use fewer keypoints and
     candidates (and say so in the result)."""
@@ -173,7 +176,9 @@ class Localizer:
         rss0 = resident_bytes()
         ex = map_file.extractor
         self._extractor = Extractor.from_bytes(
-            bytes(ex.model), threads=self.options.threads
+            bytes(ex.model),
+            threads=self.options.threads,
+            memory_arena=self.options.memory_arena,
         )
         rss1 = resident_bytes()
         self._xyz = map_file.landmarks.positions().astype(np.float32)

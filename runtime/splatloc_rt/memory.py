@@ -6,6 +6,17 @@ import os
 import resource
 
 
+def _status_kb(field: str) -> int | None:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
 def resident_bytes() -> int:
     """Current resident set size in bytes (Linux /proc; peak RSS elsewhere)."""
     try:
@@ -16,6 +27,13 @@ def resident_bytes() -> int:
 
 
 def peak_resident_bytes() -> int:
-    """Peak resident set size of this process so far, in bytes."""
-    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    """Peak resident set size of this process so far, in bytes.
+
+    Linux: VmHWM of this process image. ``getrusage``'s ru_maxrss is the fallback
+    only, because it survives exec: a child started by a large parent would report
+    the parent's peak.
+    """
+    kb = _status_kb("VmHWM")
+    if kb is None:
+        kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return int(kb) * 1024

@@ -19,7 +19,6 @@ score at the spawning pixel (what the official code uses at test time).
 from __future__ import annotations
 
 import dataclasses
-import resource
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,6 +29,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from splatloc_rt.memory import peak_resident_bytes
 from splatloc_rt.retrieval import vlad
 
 from .codebook import learn_codebook
@@ -105,7 +105,7 @@ PRESETS: dict[str, TrainConfig] = {
 
 def peak_rss_mb() -> float:
     """Peak resident memory of this process so far, in MB."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return peak_resident_bytes() / 2**20
 
 
 @dataclass
