@@ -161,18 +161,21 @@ class _Builder:
             )
 
     def surface(self, size_m, kind: str, plain_fraction: float) -> Material:
-        """Material for a structural surface: mostly tiled, some plain."""
-        if self.maker.rng.random() < plain_fraction:
-            return (
-                self.maker.plain(0.3, 0.55) if kind == "floor" else self.maker.plain()
-            )
+        """Material for a structural surface: ceilings plain, floors tiled, walls
+        tiled or (``plain_fraction`` of them) painted."""
         if kind == "ceiling":
             return self.maker.plain(0.7, 0.9)
-        lo, hi = (0.3, 0.6) if kind == "floor" else (0.45, 0.85)
-        return self.maker.tiled(size_m, lo, hi)
+        if kind == "floor":
+            return self.maker.tiled(size_m, 0.3, 0.6)
+        if self.maker.rng.random() < plain_fraction:
+            return self.maker.plain()
+        return self.maker.tiled(size_m, 0.45, 0.85)
 
-    def box(self, centre, half, yaw, z0, h, room, plain_fraction, photo=0.6) -> None:
-        """Four sides and the top of a yawed cuboid, one object id."""
+    def box(
+        self, centre, half, yaw, z0, h, room, plain_fraction, photo=0.6, back=True
+    ) -> None:
+        """Sides and top of a yawed cuboid, one object id; ``back=False`` leaves out
+        the -y face (it stands against a wall, unseen)."""
         obj = self.new_object()
         ux = np.array([np.cos(yaw), np.sin(yaw), 0.0])
         uy = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
@@ -184,7 +187,7 @@ class _Builder:
             (c - hx * ux + hy * uy, -2 * hy * uy),
             (c - hx * ux - hy * uy, 2 * hx * ux),
         ]
-        for p0, eu in sides:
+        for p0, eu in sides if back else sides[:3]:
             self.add(
                 p0, eu, h * UP, self._box_face(eu, h, plain_fraction, photo), room, obj
             )
@@ -368,7 +371,8 @@ def _furnish(bld, cfg, rng, r, xa, xb, D, door_y) -> list[np.ndarray]:
                 [rng.uniform(0.3, 0.8), rng.uniform(0.7, 1.1), rng.uniform(1.2, 1.9)]
             )
         )
-        if rng.random() < 0.8:  # against a wall, facing the room
+        against_wall = rng.random() < 0.8
+        if against_wall:  # its -y face towards the wall
             side = int(rng.integers(4))
             jitter = rng.normal(0, np.radians(3))
             yaw = side * np.pi / 2 + jitter
@@ -400,7 +404,7 @@ def _furnish(bld, cfg, rng, r, xa, xb, D, door_y) -> list[np.ndarray]:
             continue
         placed.append(fp)
         out.append(np.array([c[0], c[1], half[0], half[1], yaw]))
-        bld.box(c, half, yaw, 0.0, h, r, cfg.plain_fraction)
+        bld.box(c, half, yaw, 0.0, h, r, cfg.plain_fraction, back=not against_wall)
         if rng.random() < 0.4:  # a small object on top
             sh = np.array(
                 [

@@ -60,8 +60,8 @@ class KinectConfig:
     """A 3x3 depth range above this fraction of z marks a discontinuity."""
     edge_dropout: float = 0.7
     """Probability that a discontinuity pixel returns no depth."""
-    speckle: float = 0.005
-    """Fraction of pixels seeding random 1-2 px holes."""
+    speckle: float = 0.0025
+    """Fraction of pixels seeding random 2x2 px holes."""
 
 
 def exposure_walk(n: int, cfg: SensorConfig, rng: np.random.Generator) -> np.ndarray:

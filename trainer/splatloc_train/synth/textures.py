@@ -8,6 +8,7 @@ Photos additionally prefer crops that overlap earlier crops of the same image le
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,16 +80,21 @@ def _load(src: TextureSource) -> np.ndarray:
     return np.ascontiguousarray(img**2.2)
 
 
+@functools.cache
 def load_atlas() -> Atlas:
-    """All :data:`SOURCES` in one flat texel array, in the same order."""
+    """All :data:`SOURCES` in one flat texel array, in the same order (loaded once
+    per process and read-only, so scenes can share it)."""
     images = [_load(s) for s in SOURCES]
     sizes = np.array([im.shape[0] * im.shape[1] for im in images], np.int64)
-    return Atlas(
+    atlas = Atlas(
         texels=np.concatenate([im.reshape(-1, 3) for im in images]),
         offset=np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64),
         width=np.array([im.shape[1] for im in images], np.int64),
         height=np.array([im.shape[0] for im in images], np.int64),
     )
+    for a in (atlas.texels, atlas.offset, atlas.width, atlas.height):
+        a.flags.writeable = False
+    return atlas
 
 
 @dataclass(frozen=True)
@@ -138,10 +144,12 @@ class MaterialMaker:
         for k, s in enumerate(layers):
             w = self.atlas.width[s]
             period = rng.uniform(0.6, 1.5) if k == 0 else rng.uniform(0.25, 0.55)
-            angle = rng.integers(4) * np.pi / 2 + rng.normal(0, 0.05)
-            off = rng.uniform(0, w, 2)
-            # brick courses are vertical in the file: turn them to horizontal.
+            # Brick courses are vertical in the file: swap axes to lay them
+            # horizontally, and turn only by half turns.
             swap = SOURCES[s].name == "brick"
+            quarter = rng.integers(4) * (2 if swap else 1)
+            angle = quarter * np.pi / 2 + rng.normal(0, 0.02)
+            off = rng.uniform(0, w, 2)
             maps.append(
                 _affine(size_m, w / period, angle, rng.random() < 0.5, off, swap)
             )
@@ -165,11 +173,11 @@ class MaterialMaker:
         H = self.atlas.height[list(PHOTOS)].astype(float)
         fits = np.minimum(0.95 * W / cu, 0.95 * H / cv)
         used = np.array([sum(_area(b) for b in self.used.get(s, [])) for s in PHOTOS])
-        score = used / (W * H) - (fits >= 250) + rng.uniform(0, 0.3, len(PHOTOS))
+        score = used / (W * H) - 2.0 * (fits >= 160) + rng.uniform(0, 0.3, len(PHOTOS))
         k = int(np.argmin(score))
         s = PHOTOS[k]
         W, H = int(W[k]), int(H[k])
-        dens = min(rng.uniform(250, 450), fits[k])
+        dens = min(rng.uniform(200, 400), fits[k])
         w, h = cu * dens, cv * dens
         best, best_overlap = None, np.inf
         for _ in range(8):

@@ -5,8 +5,9 @@ Positions follow a centripetal Catmull-Rom spline through random free-space wayp
 tighter than ``min_turn_radius``, and re-parametrised by arc length so the camera moves
 exactly ``step_m`` per frame. The camera looks at a second smooth spline of targets
 on walls and furniture, with a small roll wobble. A test path can follow the training
-path closely (``overlap="high"``), wander the same space independently
-(``"replica"``) or keep away from it at other heights (``"low"``).
+path closely (``overlap="high"``), wander the same space on its own path looking
+where the training camera looked nearby (``"replica"``), or keep away from it at
+other heights, looking anywhere (``"low"``).
 """
 
 from __future__ import annotations
@@ -49,8 +50,10 @@ class TrajectoryConfig:
     """Smallest radius of curvature of the path, metres (no hairpin turns)."""
     look_knot_m: float = 0.8
     """Path length between look-at target knots, metres."""
-    yaw_step_deg: float = 40.0
-    """Largest change of viewing direction between two look-at knots."""
+    yaw_step_deg: float = 45.0
+    """Largest change of viewing direction between two look-at knots, degrees."""
+    pan_reverse: float = 0.25
+    """Probability per knot that the camera's pan turns the other way."""
     target_height: tuple[float, float] = (0.4, 1.6)
     """Range of look-at target heights, metres."""
     roll_deg: float = 3.0
@@ -160,12 +163,19 @@ def _waypoints(plan, cfg, rng, length, overlap, train) -> np.ndarray:
         def score(c):
             return np.min(np.linalg.norm(c[:, None] - tr[None], axis=2), axis=1)
 
-    room = int(rng.integers(plan.rooms))
-    direction = 1 if rng.random() < 0.5 else -1
+    lo, hi = cfg.waypoints_per_room
+    if train is None and plan.rooms > 1:
+        # The mapping path sweeps all rooms from one end, sharing its length evenly.
+        direction = 1 if rng.random() < 0.5 else -1
+        room = 0 if direction > 0 else plan.rooms - 1
+        hi = int(np.clip(length / plan.rooms / 1.6, 1, hi))
+        lo = hi
+    else:
+        room = int(rng.integers(plan.rooms))
+        direction = 1 if rng.random() < 0.5 else -1
     p = _free_point(plan, rng, room, cfg.waypoint_clearance)
     pts, total = [np.array([*p, rng.uniform(*cfg.height)])], 0.0
     heading = rng.uniform(-np.pi, np.pi)
-    lo, hi = cfg.waypoints_per_room
     left = int(rng.integers(lo, hi + 1))
     while total < length:
         aim = None
@@ -246,8 +256,12 @@ def _ray_distance(plan: FloorPlan, origin: np.ndarray, yaw: float) -> float:
     return float(t[hit].min()) if np.any(hit) else 4.0
 
 
-def _orient(plan, positions, cfg, rng, follow) -> np.ndarray:
-    """Camera-to-world poses looking at a smooth spline of targets, with roll."""
+def _orient(plan, positions, cfg, rng, follow, spread_deg=0.0) -> np.ndarray:
+    """Camera-to-world poses looking at a smooth spline of targets, with roll.
+
+    Without ``follow`` the view pans; with it (training poses) each knot looks where a
+    training frame looked: the nearest one (``spread_deg`` 0) or a random one within
+    1.5 m, give or take ``spread_deg``."""
     n = len(positions)
     s = np.arange(n) * cfg.step_m
     n_knots = int(np.ceil(s[-1] / cfg.look_knot_m)) + 2
@@ -258,12 +272,18 @@ def _orient(plan, positions, cfg, rng, follow) -> np.ndarray:
         follow_yaw = np.arctan2(fwd[:, 1], fwd[:, 0])
     targets = []
     yaw = rng.uniform(-np.pi, np.pi)
+    sweep = 1.0 if rng.random() < 0.5 else -1.0
     for p in knot_p:
         if follow is not None:
-            near = np.argmin(np.linalg.norm(follow[:, :3, 3] - p, axis=1))
-            yaw = follow_yaw[near] + np.radians(rng.normal(0, 10))
+            dist = np.linalg.norm(follow[:, :2, 3] - p[:2], axis=1)
+            near = np.flatnonzero(dist < 1.5) if spread_deg > 0 else []
+            pick = rng.choice(near) if len(near) else np.argmin(dist)
+            yaw = follow_yaw[pick] + np.radians(rng.normal(0, max(spread_deg, 10.0)))
         else:
-            yaw += np.radians(rng.uniform(-cfg.yaw_step_deg, cfg.yaw_step_deg))
+            # Pan steadily, now and then turning back: views in every direction.
+            if rng.random() < cfg.pan_reverse:
+                sweep = -sweep
+            yaw += sweep * np.radians(rng.uniform(0.25, 1.0) * cfg.yaw_step_deg)
         dist = float(np.clip(_ray_distance(plan, p[:2], yaw), 0.8, 4.0))
         z = rng.uniform(*cfg.target_height)
         targets.append([p[0] + dist * np.cos(yaw), p[1] + dist * np.sin(yaw), z])
@@ -323,8 +343,9 @@ def make_trajectory(
 ) -> np.ndarray:
     """``T_wc`` poses (frames, 4, 4) of one sequence.
 
-    ``overlap`` relates the path to the training path ``train`` (poses); the training
-    sequence itself uses ``"replica"`` (independent waypoints).
+    ``overlap`` relates the path to the training path ``train`` (poses). The
+    training sequence itself is drawn with ``train=None``: it sweeps every room and
+    pans its view.
     """
     if overlap not in OVERLAPS:
         raise ValueError(f"overlap must be one of {OVERLAPS}, got {overlap!r}")
@@ -333,7 +354,8 @@ def make_trajectory(
     if cfg.frames < 2:
         raise ValueError(f"TrajectoryConfig.frames must be >= 2, got {cfg.frames}")
     length = (cfg.frames - 1) * cfg.step_m
-    follow = train if overlap == "high" else None
+    spread = {"high": 0.0, "replica": 25.0}.get(overlap)
+    follow = train if spread is not None else None
     for _ in range(tries):
         try:
             positions = _positions(plan, cfg, rng, length, overlap, train)
@@ -341,7 +363,7 @@ def make_trajectory(
             continue
         for _ in range(10):  # new look-at targets for the same path
             try:
-                return _orient(plan, positions, cfg, rng, follow)
+                return _orient(plan, positions, cfg, rng, follow, spread)
             except _Retry:
                 continue
     raise RuntimeError(
