@@ -174,3 +174,15 @@ def test_bad_input_is_explained(tiny, loc, sift_map):
         SiftMapConfig(pnp_backend="epnp")
     with pytest.raises(TypeError):
         SiftMapConfig(nfeatures=100)
+
+
+def test_mutual_check_keeps_a_subset_and_still_localizes(tiny, sift_map, loc):
+    from dataclasses import replace
+
+    mutual = SiftLocalizer(sift_map, replace(sift_map.config, mutual=True))
+    f = tiny.test[5]
+    a, b = loc.localize(f.rgb, f.camera), mutual.localize(f.rgb, f.camera)
+    assert b.success, b.reason
+    assert b.num_matches <= a.num_matches
+    dt, dr = pose_error(b.cam_from_world, invert_pose(f.T_wc))
+    assert dt < 0.05 and dr < 2.0

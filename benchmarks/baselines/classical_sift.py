@@ -192,7 +192,10 @@ class SiftMap:
 
     @classmethod
     def build(
-        cls, sequence: Sequence, config: SiftMapConfig | None = None, progress=True
+        cls,
+        sequence: Sequence,
+        config: SiftMapConfig | None = None,
+        progress: bool = True,
     ) -> SiftMap:
         """Detect, lift and describe every keyframe of a training sequence."""
         from tqdm import tqdm
@@ -286,7 +289,11 @@ class SiftMap:
 
 class SiftLocalizer:
     """Localize frames against a :class:`SiftMap`, with the ``Localizer.localize``
-    interface (so ``benchmarks.evaluate.evaluate_sequence`` takes it)."""
+    interface (so ``benchmarks.evaluate.evaluate_sequence`` takes it).
+
+    ``config`` defaults to the map's; its map-building fields (``n_features``,
+    ``keyframe_step``, ``depth_edge_tolerance``, ``codebook_*``) have no effect here.
+    """
 
     def __init__(self, sift_map: SiftMap, config: SiftMapConfig | None = None):
         if not isinstance(sift_map, SiftMap):
