@@ -26,14 +26,16 @@ from .metrics import format_summary, summarize
 
 
 def evaluate_sequence(
-    localizer: Localizer,
+    localizer,
     sequence: Sequence,
     *,
     video: bool = False,
     frame_ms: float = 33.3,
     progress: bool = True,
 ) -> tuple[list[dict], dict]:
-    """Localize each frame of ``sequence``; returns (per-frame records, summary)."""
+    """Localize each frame of ``sequence`` with anything that has
+    ``localize(image, camera) -> LocalizeResult`` (our Localizer, a baseline);
+    returns (per-frame records, summary)."""
     from tqdm import tqdm
 
     records = []

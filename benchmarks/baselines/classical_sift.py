@@ -26,7 +26,7 @@ import numpy as np
 from splatloc_rt.camera import Camera
 from splatloc_rt.localizer import LocalizeResult
 from splatloc_rt.match import match_descriptors
-from splatloc_rt.pnp import PnPOptions, estimate_pose
+from splatloc_rt.pnp import PnPOptions, estimate_pose, rejection_reason
 from splatloc_rt.retrieval import rank, vlad
 from splatloc_train.codebook import learn_codebook
 from splatloc_train.data import Sequence
@@ -387,25 +387,14 @@ class SiftLocalizer:
         pnp = estimate_pose(uv[qi], m.points[pid], camera, self._pnp)
         t = lap("pnp", t)
         rows = np.c_[uv[qi], pid, pnp.inlier_mask].astype(np.float32)
-        # Same acceptance rules as Localizer._reject (written out here: the runtime
-        # keeps them in a private method).
         n_in, err = pnp.num_inliers, pnp.reprojection_error_px
-        if not pnp.success:
-            reason = "PnP RANSAC found no consistent pose"
-        elif n_in < cfg.min_inliers:
-            reason = f"{n_in} inliers < min_inliers {cfg.min_inliers}"
-        elif n_in < cfg.min_inlier_ratio * len(qi):
-            reason = (
-                f"inlier ratio {n_in / len(qi):.2f} < min_inlier_ratio "
-                f"{cfg.min_inlier_ratio}"
-            )
-        elif err > cfg.max_reprojection_error_px:
-            reason = (
-                f"mean reprojection error {err:.2f} px > max_reprojection_error_px "
-                f"{cfg.max_reprojection_error_px}"
-            )
-        else:
-            reason = ""
+        reason = rejection_reason(
+            pnp,
+            len(qi),
+            min_inliers=cfg.min_inliers,
+            min_inlier_ratio=cfg.min_inlier_ratio,
+            max_reprojection_error_px=cfg.max_reprojection_error_px,
+        )
         return result(
             not reason,
             None if reason else pnp.cam_from_world,

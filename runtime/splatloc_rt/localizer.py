@@ -27,7 +27,7 @@ from .geometry import matrix_to_quat_wxyz
 from .mapfile import MapFile
 from .match import match_descriptors
 from .memory import resident_bytes
-from .pnp import PnPOptions, estimate_pose
+from .pnp import PnPOptions, estimate_pose, rejection_reason
 from .retrieval import rank, vlad
 
 
@@ -406,8 +406,12 @@ class Localizer:
                 ),
             )
         rows = np.c_[kp[qi], ids[li], pnp.inlier_mask].astype(np.float32)
-        reason = self._reject(
-            pnp.success, pnp.num_inliers, len(qi), pnp.reprojection_error_px
+        reason = rejection_reason(
+            pnp,
+            len(qi),
+            min_inliers=o.min_inliers,
+            min_inlier_ratio=o.min_inlier_ratio,
+            max_reprojection_error_px=o.max_reprojection_error_px,
         )
         if reason:
             res = fail(
@@ -431,24 +435,6 @@ class Localizer:
                 **common,
             )
         )
-
-    def _reject(self, ok: bool, inliers: int, matches: int, err: float) -> str:
-        o = self.options
-        if not ok:
-            return "PnP RANSAC found no consistent pose"
-        if inliers < o.min_inliers:
-            return f"{inliers} inliers < min_inliers {o.min_inliers}"
-        if inliers < o.min_inlier_ratio * matches:
-            return (
-                f"inlier ratio {inliers / matches:.2f} < min_inlier_ratio "
-                f"{o.min_inlier_ratio}"
-            )
-        if err > o.max_reprojection_error_px:
-            return (
-                f"mean reprojection error {err:.2f} px > "
-                f"max_reprojection_error_px {o.max_reprojection_error_px}"
-            )
-        return ""
 
     def _finish(self, res: LocalizeResult) -> LocalizeResult:
         """Adapt the budget scale to this frame's latency. Only the stages after

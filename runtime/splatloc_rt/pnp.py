@@ -138,3 +138,30 @@ def estimate_pose(
     if mask.sum() < 4:
         return _failure(n)
     return PnPResult(True, T, mask, int(mask.sum()), float(err[mask].mean()))
+
+
+def rejection_reason(
+    result: PnPResult,
+    num_matches: int,
+    *,
+    min_inliers: int,
+    min_inlier_ratio: float,
+    max_reprojection_error_px: float,
+) -> str:
+    """Why a pose must not be reported (empty string: accept it). A confident wrong
+    pose is worse for AR than none, so all three rules must hold."""
+    n = result.num_inliers
+    if not result.success:
+        return "PnP RANSAC found no consistent pose"
+    if n < min_inliers:
+        return f"{n} inliers < min_inliers {min_inliers}"
+    if n < min_inlier_ratio * num_matches:
+        return (
+            f"inlier ratio {n / num_matches:.2f} < min_inlier_ratio {min_inlier_ratio}"
+        )
+    if result.reprojection_error_px > max_reprojection_error_px:
+        return (
+            f"mean reprojection error {result.reprojection_error_px:.2f} px > "
+            f"max_reprojection_error_px {max_reprojection_error_px}"
+        )
+    return ""

@@ -1,0 +1,43 @@
+"""Evaluate the classical SIFT baseline like ``splatloc-eval`` evaluates a map:
+``python -m benchmarks.baselines.evaluate_sift DATA --out DIR``.
+
+The SIFT map is built from the dataset's training split (the same keyframes the
+trainer uses) in this process, then every test frame is localized; the summary adds
+the map's size on a device and this process's peak memory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from splatloc_rt.memory import peak_resident_bytes
+from splatloc_train.data import open_dataset
+
+from ..evaluate import evaluate_sequence, write_results
+from ..metrics import format_summary
+from .classical_sift import SiftLocalizer, SiftMap
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("data", type=Path)
+    p.add_argument("--out", type=Path, default=Path("eval_sift"))
+    p.add_argument("--split", default="test")
+    a = p.parse_args(argv)
+    ds = open_dataset(a.data)
+    sift_map = SiftMap.build(ds.train, progress=False)
+    t0 = time.perf_counter()
+    records, summary = evaluate_sequence(SiftLocalizer(sift_map), ds[a.split])
+    summary["wall_s"] = time.perf_counter() - t0
+    summary["peak_rss_mb"] = peak_resident_bytes() / 2**20
+    summary["map_bytes"] = sift_map.size_bytes
+    write_results(a.out, records, summary)
+    print(f"classical SIFT: {format_summary(summary)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
