@@ -59,8 +59,10 @@ class GaussianTrainConfig:
     """Train on images shrunk by this integer factor (block means; 2: 640x480 ->
     320x240). Rendering cost scales with pixels."""
     key_score_threshold: float = 0.2
-    """A training pixel whose score (max over its full-resolution block) exceeds
-    this spawns a key Gaussian (the pipeline's ALIKED key point threshold)."""
+    """A training pixel whose score (the mean over its full-resolution block, also
+    the BCE target and the marker) exceeds this spawns a key Gaussian: the
+    pipeline's ALIKED threshold. On the room scene it keeps ~3 % of the pixels at
+    either resolution; the block max would keep 7 % (2.3x the key Gaussians)."""
     init: GaussianInitConfig = dataclasses.field(
         default_factory=lambda: GaussianInitConfig(initial_score=0.5)
     )
@@ -193,7 +195,7 @@ class _View:
     score: torch.Tensor  # [H, W, 1] block-mean extractor score, the BCE target
     viewmat: torch.Tensor  # [4, 4] world-to-camera
     spawn: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-    """(rgb uint8, depth, block-max score, T_wc) for add_frame."""
+    """(rgb uint8, depth, score, T_wc) for add_frame."""
 
 
 def _check_frames(frames: Sequence[FrameTuple], camera: Camera) -> None:
@@ -251,14 +253,14 @@ def _prepare(f: FrameTuple, cfg: GaussianTrainConfig) -> _View:
     d_mean = d.mean(2)
     ok = (d.min(2) > 0) & (np.ptp(d, axis=2) <= cfg.depth_edge_tolerance * d_mean)
     depth_s = np.where(ok, d_mean, 0.0).astype(np.float32)
-    sc = _blocks(np.asarray(score, np.float32), s)
+    score_s = _blocks(np.asarray(score, np.float32), s).mean(2)
     T_wc = np.asarray(T_wc, np.float64)
     return _View(
         rgb=torch.from_numpy(rgb_s.astype(np.float32) / 255.0),
         depth=torch.from_numpy(depth_s)[..., None],
-        score=torch.from_numpy(sc.mean(2))[..., None],
+        score=torch.from_numpy(score_s)[..., None],
         viewmat=torch.from_numpy(invert_pose(T_wc).astype(np.float32)),
-        spawn=(rgb_s, depth_s, sc.max(2), T_wc),
+        spawn=(rgb_s, depth_s, score_s, T_wc),
     )
 
 
@@ -358,6 +360,11 @@ def _loss_terms(
     }
 
 
+def _gather_rows(t: torch.Tensor, src: torch.Tensor) -> torch.Tensor:
+    """Rows ``t[src]``, zero where ``src`` is -1 (a zero row is appended last)."""
+    return torch.cat([t, t.new_zeros((1, *t.shape[1:]))])[src]
+
+
 class _Adam:
     """torch Adam, one group per model field, whose moments follow reindexing."""
 
@@ -372,15 +379,12 @@ class _Adam:
     def sync(self, src: torch.Tensor) -> None:
         """The model's rows changed: new row i continues old row ``src[i]``'s
         moments (-1: a new Gaussian, zero moments)."""
-        fresh, idx = src < 0, src.clamp(min=0)
         for g in self.opt.param_groups:
             state = self.opt.state.pop(g["params"][0], None)
             g["params"] = [getattr(self.model, g["name"])]
             if state:
                 for k in ("exp_avg", "exp_avg_sq"):
-                    v = state[k][idx]
-                    v[fresh] = 0
-                    state[k] = v
+                    state[k] = _gather_rows(state[k], src)
                 self.opt.state[g["params"][0]] = state
 
     def set_lr(self, name: str, lr: float) -> None:
@@ -424,9 +428,8 @@ class _Trainer:
     def _reindexed(self, src: torch.Tensor) -> None:
         """Carry optimizer moments and gradient statistics over to new rows."""
         self.opt.sync(src)
-        fresh, idx = src < 0, src.clamp(min=0)
-        self.grad_sum = torch.where(fresh, 0.0, self.grad_sum[idx])
-        self.grad_count = torch.where(fresh, 0.0, self.grad_count[idx])
+        self.grad_sum = _gather_rows(self.grad_sum, src)
+        self.grad_count = _gather_rows(self.grad_count, src)
 
     def spawn(self, view: _View) -> None:
         t = time.perf_counter()
@@ -442,12 +445,8 @@ class _Trainer:
             self.rng,
             self.cfg.init,
         )
-        src = torch.cat(
-            [torch.arange(n_old), torch.full((len(self.model) - n_old,), -1)]
-        )
-        self.grad_sum = torch.cat([self.grad_sum, torch.zeros(len(src) - n_old)])
-        self.grad_count = torch.cat([self.grad_count, torch.zeros(len(src) - n_old)])
-        self.opt.sync(src)
+        new = torch.full((len(self.model) - n_old,), -1)
+        self._reindexed(torch.cat([torch.arange(n_old), new]))
         self.times["spawn"] += time.perf_counter() - t
 
     def _means_lr(self) -> float:
