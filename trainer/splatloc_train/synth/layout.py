@@ -47,7 +47,7 @@ class LayoutConfig:
     wall_thickness: float = 0.12
     """Thickness of walls shared by two rooms, metres."""
     plain_fraction: float = 0.1
-    """Share of walls, floors and box faces painted plain (low texture)."""
+    """Share of walls and box faces painted plain (low texture); ceilings always are."""
     keep_free: float = 0.9
     """Radius of the furniture-free disc at each room centre, metres."""
 
@@ -270,8 +270,6 @@ def build_scene(cfg: LayoutConfig, atlas: Atlas, rng: np.random.Generator) -> Sc
         x = x_edges[i + 1]
         segments += [((x, 0), (x, y - dw / 2)), ((x, y + dw / 2), (x, D))]
         half_t += [ht, ht]
-    # walls[r] = (origin, unit along, length, inward normal, door interval or None)
-    walls: list[list] = []
     boxes: list[np.ndarray] = []
     posters = 0
     for r in range(R):
@@ -291,6 +289,7 @@ def build_scene(cfg: LayoutConfig, atlas: Atlas, rng: np.random.Generator) -> Sc
             r,
             obj,
         )
+        # (origin, unit direction along, length, inward normal, door centre or None)
         room_walls = [
             ((xa, 0.0), (1.0, 0.0), w, (0.0, 1.0), None),
             ((xb, D), (-1.0, 0.0), w, (0.0, -1.0), None),
@@ -313,7 +312,6 @@ def build_scene(cfg: LayoutConfig, atlas: Atlas, rng: np.random.Generator) -> Sc
             bld.add_pieces(
                 p0, eu, ev, mat, r, obj, [(0, a0, 0, 1), (a1, 1, 0, 1), (a0, a1, b1, 1)]
             )
-        walls.append(room_walls)
         # Door jambs of the slab to the right of this room.
         if r < R - 1:
             x = x_edges[r + 1]
