@@ -48,7 +48,11 @@ class ExportConfig:
     extractor_size: tuple[int, int] | None = None
     """(width, height) of the extractor graph; None = the keyframes' image size."""
     max_keypoints: int = 1024
-    """Keypoints the extractor graph returns at most."""
+    """Keypoints the extractor graph returns at full resolution (each pyramid level
+    adds ``round(max_keypoints * scale)``)."""
+    extractor_scales: tuple[float, ...] = (1.0, 0.5)
+    """Pyramid levels of the query extractor: the half-resolution level matches
+    close-up queries (README, "Scale")."""
 
     def __post_init__(self) -> None:
         if self.descriptors not in ("baked", "decoder", "both"):
@@ -104,15 +108,20 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
     w, h = (int(x) for x in kf["size"])
     ew, eh = cfg.extractor_size or (w, h)
     graph = export_extractor(
-        extractor_name, width=ew, height=eh, max_keypoints=cfg.max_keypoints
+        extractor_name,
+        width=ew,
+        height=eh,
+        max_keypoints=cfg.max_keypoints,
+        scales=cfg.extractor_scales,
     )
+    total_kp = sum(max(1, round(cfg.max_keypoints * s)) for s in cfg.extractor_scales)
     extractor = ExtractorGraph(
         model=graph,
         model_name=extractor_name,
         weights_sha256=WEIGHTS_SHA256[extractor_name],
         input_width=ew,
         input_height=eh,
-        max_keypoints=cfg.max_keypoints,
+        max_keypoints=total_kp,
         descriptor_dim=field.descriptor_dim,
         pixel_type="uint8",
         channel_order="rgb",
@@ -151,7 +160,7 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
             created_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         ),
         budgets=Budgets(
-            max_keypoints=cfg.max_keypoints,
+            max_keypoints=total_kp,
             max_candidates=min(5000, len(xyz)),
         ),
         descriptors=baked,

@@ -33,6 +33,7 @@ def export_extractor(
     max_keypoints: int = 1024,
     score_threshold: float = 0.0,
     nms_radius: int = 2,
+    scales: tuple[float, ...] = (1.0,),
     path: str | os.PathLike | None = None,
 ) -> bytes:
     """Serialised ONNX extractor graph for ``width`` x ``height`` uint8 RGB images.
@@ -41,7 +42,10 @@ def export_extractor(
         name: ``"aliked-n16"`` (128-d) or ``"aliked-t16"`` (64-d).
         width, height: the fixed input size in pixels.
         max_keypoints, score_threshold, nms_radius: see
-            :class:`splatloc_train.features.keypoints.KeypointConfig`.
+            :class:`splatloc_train.features.keypoints.KeypointConfig`
+            (``max_keypoints`` is per full-resolution level).
+        scales: pyramid levels, e.g. ``(1.0, 0.5)``; see
+            :class:`splatloc_train.features.extractor.AlikedExtractor`.
         path: if given, the bytes are also written there (atomically).
 
     Returns:
@@ -66,7 +70,7 @@ def export_extractor(
         score_threshold=score_threshold,
         nms_radius=nms_radius,
     )
-    module = AlikedExtractor.pretrained(name, config)
+    module = AlikedExtractor.pretrained(name, config, tuple(scales))
     example = torch.from_numpy(_example_image(int(height), int(width)))
     model = export_module(
         module, (example,), input_names=[INPUT_NAME], output_names=list(OUTPUT_NAMES)
@@ -83,6 +87,8 @@ def export_extractor(
             "ordered by decreasing peak score, N <= max_keypoints"
         ),
         "descriptor_dim": str(module.dim),
+        "scales": json.dumps(list(module.scales)),
+        "max_keypoints": str(module.max_keypoints),
         "keypoint_config": json.dumps(
             {
                 "max_keypoints": config.max_keypoints,

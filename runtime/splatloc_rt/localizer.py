@@ -67,8 +67,11 @@ class LocalizerOptions:
     """Keep onnxruntime's memory arena between frames (faster; False frees the
     extractor's activations after each frame, ~4x less resident memory)."""
     latency_budget_ms: float | None = None
-    """Per-frame target; when exceeded the next frames use fewer keypoints and
-    candidates (and say so in the result)."""
+    """Per-frame latency target in ms; when a frame exceeds it, the next frames use
+    fewer keypoints and candidates (and say so in the result). None: no budget — the
+    map's suggested budget (``map_budgets``) is then not enforced, because on a CPU
+    without an accelerator extraction alone exceeds it and cutting the matching
+    stages would only cost accuracy."""
     memory_budget_mb: float | None = None
     """Resident-memory target; :meth:`Localizer.memory_report` compares against it."""
     video_max_gap_ms: float = 500.0
@@ -169,7 +172,6 @@ class Localizer:
             max_keypoints=opt.max_keypoints or b.max_keypoints,
             retrieval_top_k=opt.retrieval_top_k or b.retrieval_top_k,
             max_candidates=opt.max_candidates or b.max_candidates,
-            latency_budget_ms=opt.latency_budget_ms or b.latency_ms,
             memory_budget_mb=opt.memory_budget_mb or b.memory_mb,
         )
         cv2.setNumThreads(self.options.threads)
@@ -193,6 +195,8 @@ class Localizer:
             "extractor_session": max(0, rss1 - rss0),
             "decoder_session": self._descriptors.session_bytes,
         }
+        self.map_budgets = b
+        """The map's suggested budgets (informational; options decide)."""
         self._codebook = np.asarray(map_file.retrieval.codebook, np.float32)
         self._global = np.asarray(map_file.keyframes.global_descriptors)
         self._scale = 1.0  # budget scale on keypoints and candidates
@@ -441,6 +445,8 @@ class Localizer:
         extraction scale with keypoints and candidates, so the scale drops only when
         they take a real share (> 1/4) of an exceeded budget."""
         budget = self.options.latency_budget_ms
+        if budget is None:
+            return res
         total = res.timings_ms.get("total", 0.0)
         tunable = total - res.timings_ms.get("extract", 0.0)
         if total > budget and tunable > 0.25 * budget:

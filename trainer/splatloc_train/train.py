@@ -35,7 +35,7 @@ from splatloc_rt.retrieval import vlad
 from .codebook import learn_codebook
 from .data import Dataset, Sequence
 from .features.extractor import AlikedExtractor
-from .features.keypoints import KeypointConfig, select_keypoints
+from .features.keypoints import KeypointConfig
 from .field import DescriptorField, DistillConfig, FieldConfig, distill
 from .fusion import FeatureVolume, FusionConfig
 from .keyframes import select_keyframes, spawn_points, to_csr, visible_landmarks
@@ -66,6 +66,10 @@ class TrainConfig:
     """One in this many of the other valid pixels spawns a (non-key) point."""
     retrieval_keypoints: int = 1024
     """Sparse keypoints per keyframe whose descriptors form its global descriptor."""
+    extractor_scales: tuple[float, ...] = (1.0, 0.5)
+    """Pyramid levels of the sparse extractor; must equal the exported query
+    extractor's (``splatloc-export`` uses (1.0, 0.5)) so retrieval descriptors of
+    keyframes and queries are made alike."""
     codebook_size: int = 16
     """Retrieval codebook centroids (the global descriptor has size x D values)."""
     landmark_voxel: float = 0.02
@@ -139,6 +143,7 @@ def _stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
             "key_score_threshold",
             "subsample",
             "retrieval_keypoints",
+            "extractor_scales",
             "surface_samples",
             "fusion",
             "seed",
@@ -171,7 +176,9 @@ def _observe(run: _Run) -> dict[str, Any]:
     cfg, seq = run.config, run.train
     rng = np.random.default_rng(cfg.seed)
     extractor = AlikedExtractor.pretrained(
-        cfg.extractor, KeypointConfig(max_keypoints=cfg.retrieval_keypoints)
+        cfg.extractor,
+        KeypointConfig(max_keypoints=cfg.retrieval_keypoints),
+        cfg.extractor_scales,
     )
     volume = FeatureVolume(extractor.dim, cfg.fusion)
     kf = run.keyframes()
@@ -179,8 +186,11 @@ def _observe(run: _Run) -> dict[str, Any]:
     with torch.inference_mode():
         for i in run.bar(kf, desc="observe keyframes", unit="kf"):
             f = seq[int(i)]
-            desc, score = extractor.dense(torch.from_numpy(f.rgb))
-            _, _, d_kp = select_keypoints(score, desc, extractor.config)
+            img = torch.from_numpy(f.rgb)
+            desc, score = extractor.dense(img)
+            # the query's retrieval descriptor is made from the same extractor's
+            # keypoints (all pyramid levels), so the keyframes' must be too
+            _, _, d_kp = extractor(img)
             local.append(d_kp.numpy().astype(np.float16))
             local_off.append(local_off[-1] + len(d_kp))
             s = score[0, 0].numpy()

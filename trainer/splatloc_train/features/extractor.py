@@ -6,8 +6,11 @@ exports, so the ONNX query extractor runs exactly this computation.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from splatloc_rt.extract import Features, check_rgb
@@ -15,23 +18,52 @@ from splatloc_rt.extract import Features, check_rgb
 from .aliked import Aliked
 from .keypoints import KeypointConfig, detect
 
+SCALES = (1.0, 0.5, 0.25)
+"""Pyramid levels an extractor may use: the image and its 2x2 / 4x4 area averages."""
+
 
 class AlikedExtractor(nn.Module):
     """ALIKED score map, :func:`.keypoints.detect`, and descriptors of the dense map
-    at the keypoints (:meth:`.aliked.Aliked.describe`, never the full map)."""
+    at the keypoints (:meth:`.aliked.Aliked.describe`, never the full map).
 
-    def __init__(self, net: Aliked, config: KeypointConfig | None = None) -> None:
+    With ``scales=(1.0, 0.5)`` the image is also processed at half resolution
+    (``round(K * s)`` keypoints per level, coordinates mapped back to the full image,
+    all sorted by score). ALIKED is not scale invariant: a query 2x closer to a wall
+    than the mapping views sees its texture 2x larger, and on the room scene the
+    half-resolution level finds 3-10x more correct matches for such close-ups.
+    """
+
+    def __init__(
+        self,
+        net: Aliked,
+        config: KeypointConfig | None = None,
+        scales: tuple[float, ...] = (1.0,),
+    ) -> None:
         super().__init__()
         self.net = net
         self.config = config or KeypointConfig()
+        bad = [s for s in scales if s not in SCALES]
+        if not scales or bad or len(set(scales)) != len(scales):
+            raise ValueError(
+                f"scales must be distinct values of {SCALES}, got {scales}"
+            )
+        self.scales = tuple(float(s) for s in scales)
         self.eval().requires_grad_(False)
 
     @classmethod
     def pretrained(
-        cls, name: str = "aliked-n16", config: KeypointConfig | None = None
+        cls,
+        name: str = "aliked-n16",
+        config: KeypointConfig | None = None,
+        scales: tuple[float, ...] = (1.0,),
     ) -> AlikedExtractor:
         """Extractor with the verified published weights of ``name``."""
-        return cls(Aliked.pretrained(name), config)
+        return cls(Aliked.pretrained(name), config, scales)
+
+    @property
+    def max_keypoints(self) -> int:
+        """Keypoints returned at most, over all pyramid levels."""
+        return sum(max(1, round(self.config.max_keypoints * s)) for s in self.scales)
 
     @property
     def dim(self) -> int:
@@ -51,9 +83,27 @@ class AlikedExtractor(nn.Module):
         self, image: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """uint8 [H, W, 3] RGB -> keypoints [N, 2], scores [N], descriptors [N, D]."""
-        enc = self.net.encode(self._float(image))
-        xy, scores = detect(self.net.score_map(enc), self.config)
-        return xy, scores, self.net.describe(enc, xy)
+        x = self._float(image)
+        if self.scales == (1.0,):
+            enc = self.net.encode(x)
+            xy, scores = detect(self.net.score_map(enc), self.config)
+            return xy, scores, self.net.describe(enc, xy)
+        parts = []
+        for s in self.scales:
+            k = round(1.0 / s)
+            xs = F.avg_pool2d(x, k) if k > 1 else x
+            enc = self.net.encode(xs)
+            cfg = replace(
+                self.config, max_keypoints=max(1, round(self.config.max_keypoints * s))
+            )
+            xy, sc = detect(self.net.score_map(enc), cfg)
+            desc = self.net.describe(enc, xy)
+            parts.append(((xy + 0.5) * k - 0.5, sc, desc))
+        xy = torch.cat([p[0] for p in parts])
+        scores = torch.cat([p[1] for p in parts])
+        desc = torch.cat([p[2] for p in parts])
+        order = torch.argsort(scores, descending=True)
+        return xy[order], scores[order], desc[order]
 
     @torch.inference_mode()
     def extract(self, image: np.ndarray) -> Features:
