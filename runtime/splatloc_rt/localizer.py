@@ -57,8 +57,9 @@ class LocalizerOptions:
     """"usac_magsac" or "ransac_p3p" (see :mod:`splatloc_rt.pnp`)."""
     min_inliers: int = 30
     """Fewest PnP inliers to accept a pose."""
-    min_inlier_ratio: float = 0.2
-    """Fewest inliers per match to accept a pose."""
+    min_inlier_ratio: float = 0.1
+    """Fewest inliers per match to accept a pose (plain nearest-neighbour matching
+    keeps many matches, so right poses on the room scene have 0.12-0.6)."""
     max_reprojection_error_px: float = 2.5
     """Largest mean inlier reprojection error to accept a pose."""
     threads: int = 2
