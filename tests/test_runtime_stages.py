@@ -141,3 +141,22 @@ def test_pnp_fails_cleanly_on_garbage():
         estimate_pose(np.full((5, 2), np.nan), np.zeros((5, 3)), CAM)
     with pytest.raises(ValueError, match="backend"):
         PnPOptions(backend="magic")
+
+
+def test_guided_matching_picks_the_best_nearby_landmark():
+    from splatloc_rt.match import match_guided
+
+    lm = unit(np.eye(4, 8, dtype=np.float32) + 0.01)
+    luv = np.array([[10, 10], [12, 10], [100, 100], [np.nan, np.nan]], np.float32)
+    q = lm[[1, 2, 3]].copy()  # descriptors of landmarks 1, 2 and 3
+    quv = np.array([[11, 10], [300, 300], [50, 50]], np.float32)
+    qi, li, sim = match_guided(q, quv, lm, luv, radius_px=5.0)
+    # keypoint 0 sits between landmarks 0 and 1 and takes the similar one (1);
+    # keypoint 1 is far from landmark 2; landmark 3 is behind the camera
+    assert qi.tolist() == [0] and li.tolist() == [1] and sim[0] > 0.99
+    # one keypoint per landmark: two keypoints on landmark 1 keep the better one
+    q2 = np.stack([lm[1], unit(lm[1] + 0.3 * lm[0])])
+    qi, li, _ = match_guided(
+        q2, np.array([[12, 10], [12, 11]], np.float32), lm, luv, radius_px=5.0
+    )
+    assert qi.tolist() == [0] and li.tolist() == [1]

@@ -25,7 +25,7 @@ from .decode import DescriptorSource
 from .extract import Extractor, Features, check_rgb
 from .geometry import matrix_to_quat_wxyz
 from .mapfile import MapFile
-from .match import match_descriptors
+from .match import match_descriptors, match_guided
 from .memory import resident_bytes
 from .pnp import PnPOptions, estimate_pose, rejection_reason
 from .retrieval import rank, vlad
@@ -55,6 +55,11 @@ class LocalizerOptions:
     """RANSAC stopping confidence."""
     pnp_backend: str = "usac_magsac"
     """"usac_magsac" or "ransac_p3p" (see :mod:`splatloc_rt.pnp`)."""
+    guided_radius_px: float = 6.0
+    """After a first pose, every keypoint is re-matched among the landmarks that
+    project within this radius, and the pose re-estimated (0 disables)."""
+    guided_min_inliers: int = 12
+    """Inliers of the first pose needed to try guided re-matching."""
     min_inliers: int = 30
     """Fewest PnP inliers to accept a pose."""
     min_inlier_ratio: float = 0.1
@@ -410,6 +415,14 @@ class Localizer:
                     backend=o.pnp_backend,
                 ),
             )
+        if (
+            o.guided_radius_px > 0
+            and pnp.success
+            and pnp.num_inliers >= o.guided_min_inliers
+        ):
+            with timer.stage("guided"):
+                pnp, qi, li = self._guided(pnp, qi, li, kp, desc, lm_desc, ids, cam)
+            common["num_matches"] = len(qi)
         rows = np.c_[kp[qi], ids[li], pnp.inlier_mask].astype(np.float32)
         reason = rejection_reason(
             pnp,
@@ -440,6 +453,39 @@ class Localizer:
                 **common,
             )
         )
+
+    def _guided(self, pnp, qi, li, kp, desc, lm_desc, ids, cam):
+        """Re-match with the first pose's projections, re-estimate; keep the result
+        with more inliers. A wrong first pose finds few consistent neighbours, a
+        right one recovers the matches nearest-neighbour search missed."""
+        o = self.options
+        T = pnp.cam_from_world
+        pc = self._xyz[ids].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+        uv, _ = cam.project(pc)
+        gq, gl, _ = match_guided(
+            desc,
+            kp,
+            lm_desc,
+            uv,
+            radius_px=o.guided_radius_px,
+            min_similarity=o.min_similarity,
+        )
+        if len(gq) < max(4, pnp.num_inliers):
+            return pnp, qi, li
+        second = estimate_pose(
+            kp[gq],
+            self._xyz[ids[gl]],
+            cam,
+            PnPOptions(
+                threshold_px=o.ransac_threshold_px,
+                iterations=o.ransac_iterations,
+                confidence=o.ransac_confidence,
+                backend=o.pnp_backend,
+            ),
+        )
+        if second.success and second.num_inliers > pnp.num_inliers:
+            return second, gq, gl
+        return pnp, qi, li
 
     def _finish(self, res: LocalizeResult) -> LocalizeResult:
         """Adapt the budget scale to this frame's latency. Only the stages after

@@ -51,3 +51,46 @@ def match_descriptors(
         keep &= d1 < ratio * d2
     qi = np.flatnonzero(keep)
     return qi, nn[qi].astype(np.int64), best[qi]
+
+
+def match_guided(
+    query: np.ndarray,
+    query_uv: np.ndarray,
+    landmarks: np.ndarray,
+    landmark_uv: np.ndarray,
+    *,
+    radius_px: float,
+    min_similarity: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pose-guided matching: each query keypoint takes the most similar landmark
+    among those projecting within ``radius_px`` of it (projections from a first
+    pose estimate; NaN rows = behind the camera). Returns (query idx, landmark idx,
+    similarity), at most one landmark per keypoint and one keypoint per landmark.
+    """
+    q = np.asarray(query, np.float32)
+    lm = np.asarray(landmarks, np.float32)
+    quv = np.asarray(query_uv, np.float32)
+    luv = np.asarray(landmark_uv, np.float32)
+    if len(q) != len(quv) or len(lm) != len(luv) or q.shape[1] != lm.shape[1]:
+        raise ValueError("query/landmark descriptors and pixels must pair up")
+    empty = np.zeros(0, np.int64)
+    if len(q) == 0 or len(lm) == 0:
+        return empty, empty, np.zeros(0, np.float32)
+    luv = np.where(np.isfinite(luv), luv, np.float32(1e9))  # behind the camera
+    dx = quv[:, 0, None] - luv[None, :, 0]
+    dy = quv[:, 1, None] - luv[None, :, 1]
+    qi, li = np.nonzero(dx * dx + dy * dy <= np.float32(radius_px * radius_px))
+    if len(qi) == 0:
+        return empty, empty, np.zeros(0, np.float32)
+    sim = np.einsum("nd,nd->n", q[qi], lm[li])
+    keep = sim >= min_similarity
+    qi, li, sim = qi[keep], li[keep], sim[keep]
+    # best landmark per keypoint, then best keypoint per landmark
+    for by_query in (True, False):
+        key = qi if by_query else li
+        order = np.lexsort((-sim, key))
+        first = np.ones(len(order), bool)
+        first[1:] = key[order][1:] != key[order][:-1]
+        sel = np.sort(order[first])
+        qi, li, sim = qi[sel], li[sel], sim[sel]
+    return qi.astype(np.int64), li.astype(np.int64), sim
