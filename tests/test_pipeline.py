@@ -17,7 +17,8 @@ def test_training_writes_every_stage(e2e_scene, e2e_workspace):
     ws = Workspace.open(ws_path)
     st = summary["stages"]
     n_kf = len(range(0, len(e2e_scene.train), 5))
-    assert set(st) == {"observe", "field", "landmarks", "keyframes"}
+    assert set(st) == {"observe", "field", "gaussians", "landmarks", "keyframes"}
+    assert st["gaussians"]["skipped"]  # the test config trains no Gaussians
     assert st["observe"]["keyframes"] == n_kf and st["observe"]["key_points"] > 500
     assert st["field"]["holdout_cosine"] > 0.85  # 3 epochs; the fast preset: 0.98
     assert st["landmarks"]["landmarks"] == E2E_CONFIG_OVERRIDES["landmarks"]
@@ -36,7 +37,7 @@ def test_rerun_skips_finished_stages(e2e_scene, e2e_workspace):
     ws_path, _, _ = e2e_workspace
     lines: list[str] = []
     train(e2e_scene, ws_path, e2e_train_config(), progress=False, log=lines.append)
-    assert sum("up to date, skipped" in ln for ln in lines) == 4
+    assert sum("up to date, skipped" in ln for ln in lines) == 5
 
 
 def test_one_per_voxel_keeps_the_best():
@@ -77,7 +78,7 @@ def test_decoder_graph_matches_the_field(e2e_workspace, e2e_map):
 
 def test_inspect_and_export_cli(e2e_workspace, e2e_map, tmp_path):
     from splatloc_export.cli import main as export_main
-    from splatloc_export.ply import read_ply_vertices
+    from splatloc_train.gaussians.train import read_gaussians_ply
 
     out = subprocess.run(
         [sys.executable, "-m", "splatloc_rt.inspect_cli", str(e2e_map)],
@@ -94,11 +95,13 @@ def test_inspect_and_export_cli(e2e_workspace, e2e_map, tmp_path):
         )
         == 0
     )
-    v = read_ply_vertices(ply)
-    assert len(v) == E2E_CONFIG_OVERRIDES["landmarks"]
-    assert {"x", "f_dc_0", "opacity", "scale_0", "rot_0", "saliency"} <= set(
-        v.dtype.names
-    )
+    model = read_gaussians_ply(ply)
+    lm = Workspace.open(e2e_workspace[0]).load_arrays("landmarks")
+    assert len(model) == E2E_CONFIG_OVERRIDES["landmarks"]
+    assert np.allclose(model.means.detach().numpy(), lm["xyz"], atol=1e-6)
+    header = ply.read_bytes()[:600].decode("ascii", "replace")
+    for prop in ("f_dc_0", "opacity", "scale_0", "rot_0", "landmark_score"):
+        assert f"property float {prop}\n" in header
 
 
 def test_export_refuses_partial_workspace(tmp_path, capsys):

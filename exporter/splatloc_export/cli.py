@@ -27,25 +27,35 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def emit_ply(ws: Workspace, path: Path) -> str:
-    """Gaussians when the workspace has them, else the landmarks as small splats."""
-    from .ply import write_gaussians_ply
+    """Gaussians when the workspace has them, else the landmarks as small splats
+    (colour = saliency, blue to red), both in the INRIA 3DGS PLY layout."""
+    import torch
+
+    from splatloc_train.gaussians.model import SH_C0, GaussianModel
+    from splatloc_train.gaussians.train import write_gaussians_ply
+    from splatloc_train.workspace import write_bytes
 
     if ws.path("gaussians.ply").exists():
-        path.write_bytes(ws.path("gaussians.ply").read_bytes())
+        write_bytes(path, ws.path("gaussians.ply").read_bytes())
         return "gaussians"
     lm = ws.load_arrays("landmarks")
     n = len(lm["xyz"])
-    s = (lm["saliency"] - lm["saliency"].min()) / max(np.ptp(lm["saliency"]), 1e-9)
-    rgb = np.stack([s, 0.3 + 0.4 * (1 - s), 1 - s], axis=1)  # saliency as colour
-    write_gaussians_ply(
-        path,
-        lm["xyz"],
-        rgb,
-        np.full(n, 0.9),
-        np.full((n, 3), 0.01),
-        np.tile([1.0, 0, 0, 0], (n, 1)),
-        extra={"saliency": lm["saliency"], "landmark_score": lm["score"]},
+    sal = lm["saliency"].astype(np.float64)
+    s = (sal - sal.min()) / max(np.ptp(sal), 1e-9)
+    rgb = np.stack([s, 0.3 + 0.4 * (1 - s), 1 - s], axis=1)
+    score = np.clip(lm["score"].astype(np.float64), 1e-4, 1 - 1e-4)
+    f32 = torch.float32
+    model = GaussianModel.from_tensors(
+        is_key=torch.ones(n, dtype=torch.bool),
+        marker=torch.as_tensor(lm["score"], dtype=f32),
+        means=torch.as_tensor(lm["xyz"], dtype=f32),
+        quats=torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1),
+        log_scales=torch.full((n, 3), float(np.log(0.01))),
+        opacity_logits=torch.full((n,), float(np.log(0.9 / 0.1))),
+        sh0=torch.as_tensor((rgb - 0.5) / SH_C0, dtype=f32),
+        score_logits=torch.as_tensor(np.log(score / (1 - score)), dtype=f32),
     )
+    write_gaussians_ply(model, path)
     return "landmarks"
 
 

@@ -29,6 +29,16 @@ def _summary_lines(s: dict) -> list[str]:
         ),
         ("retrieval", f"{kf['global_dim']}-d VLAD per keyframe"),
     ]
+    g = st.get("gaussians", {})
+    if g.get("gaussians"):
+        rows.append(("gaussians", f"{g['gaussians']:,}"))
+        if "test_psnr" in g:
+            rows.append(
+                (
+                    "test renders",
+                    f"PSNR {g['test_psnr']:.2f} dB, SSIM {g['test_ssim']:.3f}",
+                )
+            )
     rows += [(f"time {k}", f"{v['seconds']:.1f} s") for k, v in st.items()]
     rows.append(("peak memory", f"{s['peak_rss_mb']:.0f} MB"))
     w = max(len(k) for k, _ in rows)
@@ -53,6 +63,12 @@ def main(argv: list[str] | None = None) -> int:
         help="feature network (default: the preset's)",
     )
     p.add_argument("--landmarks", type=int, default=None, help="landmarks to select")
+    p.add_argument(
+        "--landmark-score",
+        choices=["spawn", "learned"],
+        default=None,
+        help="Sig from the spawning pixel's score or the Gaussians' learned score",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     a = p.parse_args(argv)
     cfg = PRESETS[a.preset]
@@ -64,6 +80,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = dataclasses.replace(
             cfg, selection=dataclasses.replace(cfg.selection, n_landmarks=a.landmarks)
         )
+    if a.landmark_score:
+        cfg = dataclasses.replace(cfg, landmark_score=a.landmark_score)
     try:
         ds = open_dataset(a.data, a.format)
     except (ValueError, FileNotFoundError) as e:

@@ -86,6 +86,13 @@ class TrainConfig:
     distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
     saliency: SaliencyConfig = dataclasses.field(default_factory=SaliencyConfig)
     selection: SelectionConfig = dataclasses.field(default_factory=SelectionConfig)
+    gaussians: str | None = None
+    """Gaussian-splatting preset (``splatloc_train.gaussians.train.PRESETS``:
+    "fast", "default") trained after ``observe``; None skips the stage."""
+    landmark_score: str = "spawn"
+    """``Sig`` of the saliency: "spawn" (the extractor score at the spawning pixel,
+    what the official code uses at test time) or "learned" (the Gaussians' learned
+    landmark score; needs ``gaussians``)."""
     landmark_selection: str = "saliency"
     """"saliency": SplatLoc's greedy spread by saliency (Algorithm 1); "uniform": a
     seeded random subset of the candidates (the paper's ablation baseline)."""
@@ -103,7 +110,7 @@ PRESETS: dict[str, TrainConfig] = {
         field=FieldConfig(log2_table_size=17),
         distill=DistillConfig(epochs=8),
     ),
-    "default": TrainConfig(),
+    "default": TrainConfig(gaussians="fast"),
 }
 
 
@@ -149,11 +156,14 @@ def _stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
             "seed",
         )
     }
+    gauss = {**observe, "gaussians": c.gaussians}
     return {
         "observe": observe,
         "field": {**observe, "field": d["field"], "distill": d["distill"]},
+        "gaussians": gauss,
         "landmarks": {
-            **observe,
+            **gauss,
+            "landmark_score": c.landmark_score,
             "saliency": d["saliency"],
             "selection": d["selection"],
             "landmark_voxel": c.landmark_voxel,
@@ -161,7 +171,8 @@ def _stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
             "landmark_selection": c.landmark_selection,
         },
         "keyframes": {
-            **observe,
+            **gauss,
+            "landmark_score": c.landmark_score,
             "saliency": d["saliency"],
             "selection": d["selection"],
             "landmark_voxel": c.landmark_voxel,
@@ -313,6 +324,67 @@ def load_field(ws: Workspace) -> DescriptorField:
     return net.eval()
 
 
+def _gaussians(run: _Run) -> dict[str, Any]:
+    """Train the Gaussians on the keyframes (score maps recomputed: the observe stage
+    does not keep 60 full-size maps), save them, and render held-out test views."""
+    from .gaussians.train import (
+        PRESETS as GAUSSIAN_PRESETS,
+    )
+    from .gaussians.train import (
+        evaluate_renders,
+        render_views,
+        save_render_comparison,
+        train_gaussians,
+        write_gaussians_ply,
+    )
+
+    cfg = run.config
+    if cfg.gaussians is None:
+        return {"files": [], "skipped": True}
+    if cfg.gaussians not in GAUSSIAN_PRESETS:
+        raise ValueError(
+            f"gaussians must be one of {sorted(GAUSSIAN_PRESETS)} or None, "
+            f"got {cfg.gaussians!r}"
+        )
+    kf = run.ws.load_arrays("observations")["keyframe_index"]
+    extractor = AlikedExtractor.pretrained(cfg.extractor)
+    frames = []
+    with torch.inference_mode():
+        for i in run.bar(kf, desc="score maps", unit="kf"):
+            f = run.train[int(i)]
+            _, score = extractor.dense(torch.from_numpy(f.rgb))
+            frames.append((f.rgb, f.depth, f.T_wc, score[0, 0].numpy()))
+    res = train_gaussians(
+        frames,
+        run.train.camera,
+        GAUSSIAN_PRESETS[cfg.gaussians],
+        progress=run.progress,
+        log=run.log,
+    )
+    del frames
+    write_gaussians_ply(res.model, run.ws.path("gaussians.ply"))
+    rec: dict[str, Any] = {
+        "files": ["gaussians.ply"],
+        "gaussians": int(res.model.means.shape[0]),
+        "train_seconds": res.seconds,
+        "iterations": res.iterations,
+    }
+    if "test" in run.dataset.splits:
+        test = run.dataset.test
+        pick = np.linspace(0, len(test) - 1, min(10, len(test))).astype(int)
+        views = [test[int(i)] for i in pick if test.valid[int(i)]]
+        ev = evaluate_renders(res.model, test.camera, [(v.rgb, v.T_wc) for v in views])
+        rec.update(test_psnr=ev["psnr"], test_ssim=ev["ssim"])
+        shown = views[:: max(1, len(views) // 2)][:2]
+        renders = render_views(res.model, test.camera, [v.T_wc for v in shown])
+        save_render_comparison(
+            run.ws.path("renders.png"), renders, [v.rgb for v in shown]
+        )
+        rec["files"].append("renders.png")
+        run.log(f"gaussians: test-view PSNR {ev['psnr']:.2f} dB, SSIM {ev['ssim']:.3f}")
+    return rec
+
+
 def _keyframe_depths(run: _Run, kf: np.ndarray) -> np.ndarray:
     return np.stack(
         [run.train[int(i)].depth for i in run.bar(kf, desc="load depth", unit="kf")]
@@ -358,9 +430,22 @@ def _landmarks(run: _Run) -> dict[str, Any]:
             f"{cfg.key_score_threshold})"
         )
     depths = _keyframe_depths(run, kf)
+    if cfg.landmark_score == "spawn":
+        sig = kp["score"][cand]
+    elif cfg.landmark_score == "learned":
+        from .gaussians.train import learned_scores, read_gaussians_ply
+
+        if cfg.gaussians is None:
+            raise ValueError("landmark_score='learned' needs a gaussians preset")
+        model = read_gaussians_ply(run.ws.path("gaussians.ply"))
+        sig = learned_scores(model, kp["xyz"][cand])
+    else:
+        raise ValueError(
+            f"landmark_score must be 'spawn' or 'learned', got {cfg.landmark_score!r}"
+        )
     sal = saliency(
         kp["xyz"][cand],
-        np.clip(kp["score"][cand], 0.0, 1.0),
+        np.clip(sig, 0.0, 1.0),
         run.train.T_wc[kf],
         run.train.camera,
         depths,
@@ -460,6 +545,7 @@ def _keyframes(run: _Run) -> dict[str, Any]:
 STAGES: dict[str, Callable[[_Run], dict[str, Any]]] = {
     "observe": _observe,
     "field": _field,
+    "gaussians": _gaussians,
     "landmarks": _landmarks,
     "keyframes": _keyframes,
 }
