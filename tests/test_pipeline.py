@@ -112,3 +112,31 @@ def test_export_refuses_partial_workspace(tmp_path, capsys):
     assert "no finished stage 'observe'" in capsys.readouterr().err
     with pytest.raises(WorkspaceError, match="not a workspace"):
         Workspace.open(tmp_path / "nope")
+
+
+def test_retrieval_ranks_the_true_nearest_keyframe_first(e2e_scene, e2e_map):
+    """A keyframe's own image retrieves itself; a test frame's top-3 holds the
+    keyframe that sees most of what it sees (ground-truth poses and depth)."""
+    from splatloc_rt.extract import Extractor
+    from splatloc_rt.retrieval import rank, vlad
+    from splatloc_train.keyframes import select_keyframes, visible_landmarks
+
+    with MapFile.open(e2e_map) as m:
+        ex = Extractor.from_bytes(bytes(m.extractor.model))
+        cb, db = (
+            np.asarray(m.retrieval.codebook),
+            np.asarray(m.keyframes.global_descriptors),
+        )
+        kf = m.keyframes
+        xyz = m.landmarks.positions()
+        train = e2e_scene.train
+        for k, i in enumerate(select_keyframes(train, 5)):
+            top, _ = rank(vlad(ex(train[int(i)].rgb).descriptors, cb), db, 1)
+            assert top[0] == k
+        hits = []
+        for f in list(e2e_scene.test)[::4]:
+            seen = visible_landmarks(xyz, f.T_wc, f.camera, f.depth, 0.05)
+            overlap = [np.isin(kf.visible(k), seen).sum() for k in range(kf.count)]
+            top, _ = rank(vlad(ex(f.rgb).descriptors, cb), db, 3)
+            hits.append(int(np.argmax(overlap)) in top.tolist())
+        assert np.mean(hits) >= 0.8, hits

@@ -1,0 +1,42 @@
+"""Evaluation metrics on hand-made cases: failures are counted, never dropped."""
+
+import numpy as np
+import pytest
+
+from benchmarks.metrics import format_summary, summarize
+from splatloc_rt.geometry import pose_error
+
+
+def test_identity_pose_is_zero_error():
+    T = np.eye(4)
+    T[:3, 3] = [1.0, 2.0, 3.0]
+    dt, dr = pose_error(T, T)
+    s = summarize(np.array([dt]), np.array([dr]))
+    assert s["median_t_cm"] == 0 and s["median_r_deg"] < 1e-6
+    assert s["recall_1cm_1deg"] == 1.0 and s["localized"] == 1.0
+
+
+def test_a_failure_counts_as_infinite_error():
+    t = np.array([0.001, 0.004, np.inf])  # two good frames and one failure
+    r = np.array([0.1, 0.2, np.inf])
+    s = summarize(t, r)
+    assert s["queries"] == 3 and s["localized"] == pytest.approx(2 / 3)
+    assert s["recall_1cm_1deg"] == pytest.approx(2 / 3)
+    assert s["median_t_cm"] == pytest.approx(0.4)
+    # a majority of failures makes the median infinite instead of flattering it
+    s2 = summarize(np.array([0.001, np.inf, np.inf]), np.array([0.1, np.inf, np.inf]))
+    assert np.isinf(s2["median_t_cm"]) and s2["recall_5cm_5deg"] == pytest.approx(1 / 3)
+    assert "localized 33.3% of 3" in format_summary(s2)
+
+
+def test_thresholds_need_both_errors():
+    s = summarize(np.array([0.005, 0.03]), np.array([2.0, 0.5]))
+    assert s["recall_1cm_1deg"] == 0.0  # 0.5 cm but 2 deg; 3 cm but 0.5 deg
+    assert s["recall_2cm_2deg"] == 0.5 and s["recall_5cm_5deg"] == 1.0
+
+
+def test_bad_errors_are_refused():
+    with pytest.raises(ValueError, match="NaN"):
+        summarize(np.array([np.nan]), np.array([0.0]))
+    with pytest.raises(ValueError, match="no queries"):
+        summarize(np.zeros(0), np.zeros(0))
