@@ -201,6 +201,13 @@ class Localizer:
             "extractor_session": max(0, rss1 - rss0),
             "decoder_session": self._descriptors.session_bytes,
         }
+        o = self.options
+        self._pnp = PnPOptions(
+            threshold_px=o.ransac_threshold_px,
+            iterations=o.ransac_iterations,
+            confidence=o.ransac_confidence,
+            backend=o.pnp_backend,
+        )
         self.map_budgets = b
         """The map's suggested budgets (informational; options decide)."""
         self._codebook = np.asarray(map_file.retrieval.codebook, np.float32)
@@ -408,12 +415,7 @@ class Localizer:
                 kp[qi],
                 self._xyz[ids[li]],
                 cam,
-                PnPOptions(
-                    threshold_px=o.ransac_threshold_px,
-                    iterations=o.ransac_iterations,
-                    confidence=o.ransac_confidence,
-                    backend=o.pnp_backend,
-                ),
+                self._pnp,
             )
         if (
             o.guided_radius_px > 0
@@ -476,12 +478,7 @@ class Localizer:
             kp[gq],
             self._xyz[ids[gl]],
             cam,
-            PnPOptions(
-                threshold_px=o.ransac_threshold_px,
-                iterations=o.ransac_iterations,
-                confidence=o.ransac_confidence,
-                backend=o.pnp_backend,
-            ),
+            self._pnp,
         )
         if second.success and second.num_inliers > pnp.num_inliers:
             return second, gq, gl
