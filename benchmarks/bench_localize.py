@@ -28,7 +28,7 @@ from splatloc_train.workspace import write_json
 
 from .metrics import summarize
 
-STAGES = ("extract", "retrieve", "cull", "decode", "match", "pnp", "total")
+STAGES = ("extract", "retrieve", "cull", "decode", "match", "pnp", "guided", "total")
 
 
 def percentiles(values: list[float]) -> dict[str, float]:

@@ -428,7 +428,7 @@ def _landmarks(path: Path) -> int:
 def _row(name: str, description: str, s: dict, landmarks: int | None) -> dict:
     other = sum(
         s.get(f"median_ms_{k}", 0.0)
-        for k in ("retrieve", "cull", "decode", "match", "pnp")
+        for k in ("retrieve", "cull", "decode", "match", "pnp", "guided")
     )
     return {
         "name": name,

@@ -73,7 +73,16 @@ def evaluate_sequence(
         np.array([r["t_err_m"] for r in scored]),
         np.array([r["r_err_deg"] for r in scored]),
     )
-    for stage in ("extract", "retrieve", "cull", "decode", "match", "pnp", "total"):
+    for stage in (
+        "extract",
+        "retrieve",
+        "cull",
+        "decode",
+        "match",
+        "pnp",
+        "guided",
+        "total",
+    ):
         ms = [r["timings_ms"][stage] for r in records if stage in r["timings_ms"]]
         if ms:
             summary[f"median_ms_{stage}"] = float(np.median(ms))
