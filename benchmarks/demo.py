@@ -230,22 +230,23 @@ def make_figures(out: Path, data: Path, main_map: Path, rec: list[dict]) -> list
     """Error plot, matched keypoints and AR overlays for three test frames."""
     from splatloc_rt.geometry import invert_pose
     from splatloc_rt.localizer import Localizer
-    from splatloc_rt.mapfile import MapFile
     from splatloc_train.data import open_dataset
 
     rep = out / "report"
     plot_errors(rec, rep / "errors.png", "SplatLoc-rt on the test trajectory")
     seq = open_dataset(data).test
-    with MapFile.open(main_map) as m:
-        xyz = m.landmarks.positions()
-    anchor = np.median(xyz, axis=0)  # the virtual object sits mid-room
-    picks = np.linspace(0, len(seq) - 1, 3).astype(int)
+    # two easy frames and the hardest stretch (close-ups) of the test trajectory
+    ok = np.array([r["t_err_m"] < 0.05 for r in rec])
+    hard = np.flatnonzero(~ok)
+    picks = [0, len(seq) // 2] + ([int(hard[len(hard) // 2])] if len(hard) else [])
     names = []
     with Localizer.from_file(main_map) as loc:
         for i in picks:
             f = seq[int(i)]
             res = loc.localize(f.rgb, f.camera)
             draw_matches(f.rgb, res.inliers, rep / f"matches_{i}.png")
+            # the virtual cube sits 1.2 m in front of the true camera, in the world
+            anchor = f.T_wc[:3, 3] + 1.2 * f.T_wc[:3, 2]
             ar_overlay(
                 f.rgb,
                 f.camera,
@@ -328,8 +329,9 @@ def write_index(out: Path, rows: list[dict], bench: dict, figs: list[str], meta:
         "",
         "## AR overlay",
         "",
-        "A virtual cube placed in the room, drawn with the estimated pose (left) and "
-        "the ground-truth pose (right).",
+        "A virtual cube placed in the world 1.2 m in front of the true camera, drawn "
+        "with the estimated pose (left) and the ground-truth pose (right); the third "
+        "frame is from the hardest (close-up) stretch of the test trajectory.",
         "",
         *[f"![ar {i}](ar_{i}.png)" for i in figs],
         "",

@@ -52,6 +52,15 @@ def plot_errors(records: list[dict], path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def save_small(path: Path, bgr: np.ndarray, max_width: int = 800) -> None:
+    """Write a PNG no wider than ``max_width`` (reports are committed: keep them
+    small)."""
+    if bgr.shape[1] > max_width:
+        s = max_width / bgr.shape[1]
+        bgr = cv2.resize(bgr, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+    cv2.imwrite(str(path), bgr, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+
+
 def draw_matches(image: np.ndarray, rows: np.ndarray | None, path: Path) -> None:
     """Query keypoints that matched a landmark: green = PnP inlier, red = outlier."""
     canvas = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
@@ -59,7 +68,7 @@ def draw_matches(image: np.ndarray, rows: np.ndarray | None, path: Path) -> None
         for u, v, _, inlier in rows:
             color = (60, 200, 60) if inlier > 0 else (40, 40, 230)
             cv2.circle(canvas, (round(u), round(v)), 3, color, -1, cv2.LINE_AA)
-    cv2.imwrite(str(path), canvas)
+    save_small(path, canvas, 400)
 
 
 def _cube(centre: np.ndarray, size: float) -> tuple[np.ndarray, list[tuple[int, int]]]:
@@ -112,8 +121,8 @@ def ar_overlay(
     path: Path,
     size: float = 0.3,
 ) -> None:
-    """Side by side: the virtual cube placed at ``anchor`` drawn with the estimated
-    pose (left, cyan) and the ground-truth pose (right, magenta)."""
+    """Side by side: the virtual cube placed at ``anchor`` (world) drawn with the
+    estimated pose (left, cyan) and the ground-truth pose (right, magenta)."""
     left = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
     right = left.copy()
     if est_cam_from_world is not None:
@@ -141,7 +150,7 @@ def ar_overlay(
             2,
             cv2.LINE_AA,
         )
-    cv2.imwrite(str(path), np.concatenate([left, right], axis=1))
+    save_small(path, np.concatenate([left, right], axis=1))
 
 
 def table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
