@@ -267,8 +267,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     import onnxruntime
 
-    from splatloc_train.features.weights import atomic_write_bytes
     from splatloc_train.synth.generate import generate
+    from splatloc_train.workspace import write_bytes
 
     cv2.setNumThreads(THREADS)
     res = {
@@ -309,8 +309,8 @@ def main(argv: list[str] | None = None) -> int:
             res["quality"][key] = quality(methods, pairs)
     res["machine"]["load_after"] = round(os.getloadavg()[0], 2)
     args.out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(args.out / "extract.json", json.dumps(res, indent=2).encode())
-    atomic_write_bytes(args.out / "extract.md", markdown(res).encode())
+    write_bytes(args.out / "extract.json", json.dumps(res, indent=2).encode())
+    write_bytes(args.out / "extract.md", markdown(res).encode())
     print(markdown(res))
     return 0
 

@@ -91,7 +91,9 @@ def test_cache_dir_follows_env(monkeypatch, tmp_path):
 
 
 def test_atomic_write_leaves_no_temp(tmp_path):
-    out = W.atomic_write_bytes(tmp_path / "a" / "f.bin", b"abc")
+    from splatloc_train.workspace import write_bytes
+
+    out = write_bytes(tmp_path / "a" / "f.bin", b"abc")
     assert out.read_bytes() == b"abc"
     assert out.stat().st_mode & 0o777 == 0o644
     assert sorted(p.name for p in out.parent.iterdir()) == ["f.bin"]

@@ -58,7 +58,8 @@ def export_extractor(
 
     from splatloc_train.features.extractor import AlikedExtractor
     from splatloc_train.features.keypoints import KeypointConfig
-    from splatloc_train.features.weights import WEIGHTS_SHA256, atomic_write_bytes
+    from splatloc_train.features.weights import WEIGHTS_SHA256
+    from splatloc_train.workspace import write_bytes
 
     for arg, v in (("width", width), ("height", height)):
         if int(v) != v or v < 2 * nms_radius + 1:
@@ -105,7 +106,7 @@ def export_extractor(
     onnx.checker.check_model(model)
     data = model.SerializeToString()
     if path is not None:
-        atomic_write_bytes(path, data)
+        write_bytes(path, data)
     return data
 
 

@@ -9,10 +9,8 @@ described in ``docs/slmap_format.md``; the reader is :mod:`splatloc_rt.mapfile`.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Literal
 
 import flatbuffers
@@ -44,6 +42,7 @@ from splatloc_rt.schema import (
     parse_version,
 )
 from splatloc_rt.schema.generated import slmap_generated as fb
+from splatloc_train.workspace import write_bytes
 
 from .quantize import (
     PRECISIONS,
@@ -427,15 +426,5 @@ def write_map(
     Returns the file size in bytes.
     """
     data = pack_map(contents, options)
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_bytes(path, data)
     return len(data)
