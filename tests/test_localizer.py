@@ -93,8 +93,8 @@ def test_decoder_source_decodes_and_caches(e2e_map):
     from splatloc_rt.mapfile import MapFile
 
     with MapFile.open(e2e_map) as m:
-        src = DescriptorSource(m, threads=1, cache_size=50, mode="decoder")
         xyz = m.landmarks.positions().astype(np.float32)
+        src = DescriptorSource(m, xyz, threads=1, cache_size=50, mode="decoder")
         want = run_decoder(bytes(m.decoder.model), xyz)
         a = np.arange(0, 40)
         assert np.allclose(src(a), want[a], atol=1e-6)
@@ -104,7 +104,7 @@ def test_decoder_source_decodes_and_caches(e2e_map):
         assert np.allclose(src(np.arange(200)), want[:200], atol=1e-6)  # > cache
         assert src.cache_bytes > 0
         with pytest.raises(ValueError, match="auto, baked or decoder"):
-            DescriptorSource(m, 1, 10, mode="magic")
+            DescriptorSource(m, xyz, 1, 10, mode="magic")
 
 
 def test_decoder_maps_localize_through_the_field(e2e_map, e2e_scene):

@@ -17,8 +17,15 @@ class DescriptorSource:
     """``source(ids) -> (len(ids), D) float32`` unit descriptors."""
 
     def __init__(
-        self, map_file: MapFile, threads: int, cache_size: int, mode: str = "auto"
+        self,
+        map_file: MapFile,
+        xyz: np.ndarray,
+        threads: int,
+        cache_size: int,
+        mode: str = "auto",
     ) -> None:
+        """``xyz``: the map's dequantized landmark positions (N, 3) float32, which
+        the caller already holds."""
         if mode not in ("auto", "baked", "decoder"):
             raise ValueError(
                 f"descriptor mode must be auto, baked or decoder: {mode!r}"
@@ -34,7 +41,7 @@ class DescriptorSource:
                 "decoder (or both), or use the baked descriptors"
             )
         self._baked = None if mode == "decoder" else map_file.descriptors
-        self._xyz = map_file.landmarks.positions().astype(np.float32)
+        self._xyz = xyz
         self.session_bytes = 0
         self._session = None
         if self._baked is None:

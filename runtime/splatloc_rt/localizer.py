@@ -193,6 +193,7 @@ class Localizer:
         self._saliency = np.asarray(map_file.landmarks.saliency, np.float64)
         self._descriptors = DescriptorSource(
             map_file,
+            self._xyz,
             self.options.threads,
             self.options.decoder_cache_size,
             self.options.descriptors,

@@ -197,11 +197,11 @@ def _observe(run: _Run) -> dict[str, Any]:
     with torch.inference_mode():
         for i in run.bar(kf, desc="observe keyframes", unit="kf"):
             f = seq[int(i)]
-            img = torch.from_numpy(f.rgb)
-            desc, score = extractor.dense(img)
             # the query's retrieval descriptor is made from the same extractor's
             # keypoints (all pyramid levels), so the keyframes' must be too
-            _, _, d_kp = extractor(img)
+            desc, score, (_, _, d_kp) = extractor.dense_and_sparse(
+                torch.from_numpy(f.rgb)
+            )
             local.append(d_kp.numpy().astype(np.float16))
             local_off.append(local_off[-1] + len(d_kp))
             s = score[0, 0].numpy()

@@ -83,22 +83,32 @@ class AlikedExtractor(nn.Module):
         self, image: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """uint8 [H, W, 3] RGB -> keypoints [N, 2], scores [N], descriptors [N, D]."""
+        return self._sparse(self._float(image))
+
+    def dense_and_sparse(self, image: torch.Tensor):
+        """Dense maps (descriptors [1, D, H, W], scores [1, 1, H, W]) and the sparse
+        :meth:`forward` output of one uint8 [H, W, 3] image, sharing the
+        full-resolution encoding (mapping needs both per keyframe)."""
         x = self._float(image)
-        if self.scales == (1.0,):
-            enc = self.net.encode(x)
-            xy, scores = detect(self.net.score_map(enc), self.config)
-            return xy, scores, self.net.describe(enc, xy)
+        enc = self.net.encode(x)
+        score = self.net.score_map(enc)
+        return self.net.descriptor_map(enc), score, self._sparse(x, enc, score)
+
+    def _sparse(self, x, enc_full=None, score_full=None):
         parts = []
         for s in self.scales:
             k = round(1.0 / s)
-            xs = F.avg_pool2d(x, k) if k > 1 else x
-            enc = self.net.encode(xs)
-            cfg = replace(
-                self.config, max_keypoints=max(1, round(self.config.max_keypoints * s))
-            )
-            xy, sc = detect(self.net.score_map(enc), cfg)
+            if k == 1 and enc_full is not None:
+                enc, score = enc_full, score_full
+            else:
+                enc = self.net.encode(F.avg_pool2d(x, k) if k > 1 else x)
+                score = self.net.score_map(enc)
+            n = max(1, round(self.config.max_keypoints * s))
+            xy, sc = detect(score, replace(self.config, max_keypoints=n))
             desc = self.net.describe(enc, xy)
-            parts.append(((xy + 0.5) * k - 0.5, sc, desc))
+            parts.append(((xy + 0.5) * k - 0.5 if k > 1 else xy, sc, desc))
+        if len(parts) == 1:
+            return parts[0]
         xy = torch.cat([p[0] for p in parts])
         scores = torch.cat([p[1] for p in parts])
         desc = torch.cat([p[2] for p in parts])
