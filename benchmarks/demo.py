@@ -38,13 +38,25 @@ class Variant:
     precision: str = "fp16"
     """Baked descriptor storage."""
     baked_from: str = "fused"
-    """Baked from the fused volume or from the distilled field."""
+    """Baked from the fused volume, the distilled field or the Gaussians' alpha-
+    blended latents."""
     runtime_descriptors: str = "auto"
     """What the runtime decodes with (auto / baked / decoder)."""
+    extractor: str = "aliked-n16"
+    """Feature network of the whole workspace (a t16 map is trained from scratch)."""
+    gaussians: str | None = None
+    """Gaussian preset trained into the workspace (``--gaussians`` rows only)."""
+    landmark_score: str = "spawn"
+    """``Sig`` of the saliency: the spawn pixel's score or the learned one."""
 
     @property
     def ws_key(self) -> str:
-        return f"{self.selection}_{self.landmarks or 'default'}"
+        key = f"{self.selection}_{self.landmarks or 'default'}"
+        if self.extractor != "aliked-n16":
+            key += f"_{self.extractor}"
+        if self.gaussians is not None:
+            key += f"_gs-{self.gaussians}_{self.landmark_score}"
+        return key
 
 
 ALL = 10**9
@@ -62,6 +74,11 @@ VARIANTS_FULL = (
         "ONNX hash-grid decoder evaluated at run time",
         descriptors="decoder",
         runtime_descriptors="decoder",
+    ),
+    Variant(
+        "ours, t16",
+        "as ours with the ALIKED-t16 extractor (64-d), mapped from scratch",
+        extractor="aliked-t16",
     ),
     Variant(
         "stored descriptors",
@@ -93,11 +110,34 @@ VARIANTS_FULL = (
         selection="uniform",
     ),
 )
+VARIANTS_GAUSSIANS = (
+    Variant(
+        "alpha-blended features",
+        "LangSplat-style: 16-d latents per Gaussian fitted by alpha-blended "
+        "rendering of the keyframes' descriptor maps, PCA decoder; the landmarks' "
+        "key Gaussians give their descriptors (same landmarks as ours)",
+        baked_from="alpha",
+        gaussians="fast",
+    ),
+    Variant(
+        "learned scores",
+        "as ours, Sig = the Gaussians' learned landmark score (Lreg on)",
+        gaussians="fast",
+        landmark_score="learned",
+    ),
+    Variant(
+        "learned scores, no Lreg",
+        "as learned scores, Gaussians trained without the key-Gaussian regularizer",
+        gaussians="fast-noreg",
+        landmark_score="learned",
+    ),
+)
+"""Rows that need the Gaussian map (``--gaussians``: two trainings of ~20 min)."""
 VARIANTS_QUICK = (
     VARIANTS_FULL[0],
-    VARIANTS_FULL[4],
     VARIANTS_FULL[5],
     VARIANTS_FULL[6],
+    VARIANTS_FULL[7],
 )
 
 
@@ -134,7 +174,13 @@ def train_config(preset: str, v: Variant | None = None):
                 cfg,
                 selection=dataclasses.replace(cfg.selection, n_landmarks=v.landmarks),
             )
-        cfg = dataclasses.replace(cfg, landmark_selection=v.selection)
+        cfg = dataclasses.replace(
+            cfg,
+            landmark_selection=v.selection,
+            extractor=v.extractor,
+            gaussians=v.gaussians,
+            landmark_score=v.landmark_score,
+        )
     return cfg
 
 
@@ -152,13 +198,41 @@ def step_train(out: Path, data: Path, preset: str, variants) -> dict[str, Path]:
         if v.ws_key in spaces:
             continue
         ws_path = out / f"ws_{v.ws_key}"
-        if not ws_path.exists():
-            Workspace.open(base).fork(ws_path, ("observe", "field"))
-        log(f"landmark variant {v.ws_key} ...")
-        train(ds, ws_path, train_config(preset, v), progress=False, log=lambda m: None)
+        if not ws_path.exists() and v.extractor == "aliked-n16":
+            src, stages = _fork_source(out, base, preset, v, variants)
+            Workspace.open(src).fork(ws_path, stages)
+        log(f"workspace variant {v.ws_key} ...")
+        slow = v.gaussians is not None or v.extractor != "aliked-n16"
+        train(
+            ds,
+            ws_path,
+            train_config(preset, v),
+            progress=slow,
+            log=log if slow else lambda m: None,
+        )
         spaces[v.ws_key] = ws_path
     (out / "train_summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return spaces
+
+
+def _fork_source(
+    out: Path, base: Path, preset: str, v: Variant, variants
+) -> tuple[Path, tuple[str, ...]]:
+    """The workspace a variant shares its finished upstream stages with: one that
+    already trained the same Gaussians (20+ minutes saved), else the base."""
+    from splatloc_train.train import stage_configs
+    from splatloc_train.workspace import Workspace
+
+    shared = ("observe", "field", "gaussians", "gaussian_features")
+    if v.gaussians is not None:
+        want = stage_configs(train_config(preset, v))
+        for other in variants:
+            p = out / f"ws_{other.ws_key}"
+            if other.ws_key == v.ws_key or not (p / "workspace.json").exists():
+                continue
+            if all(Workspace.open(p).stage_done(k, want[k]) for k in shared):
+                return p, shared
+    return base, ("observe", "field")
 
 
 def step_export(out: Path, spaces: dict[str, Path], variants) -> dict[str, Path]:
@@ -259,7 +333,51 @@ def make_figures(out: Path, data: Path, main_map: Path, rec: list[dict]) -> list
     return names
 
 
-def write_index(out: Path, rows: list[dict], bench: dict, figs: list[str], meta: dict):
+def gaussian_summary(out: Path, spaces: dict[str, Path], variants) -> list[dict]:
+    """Per trained Gaussian preset: rendering quality on test views, training time,
+    key-Gaussian scales, and the fit of the alpha-blended features; the first
+    preset's render comparison is copied into the report."""
+    from splatloc_train.gaussians.train import read_gaussians_ply
+    from splatloc_train.workspace import Workspace
+
+    rows, seen = [], set()
+    for v in variants:
+        if v.gaussians is None or v.gaussians in seen:
+            continue
+        seen.add(v.gaussians)
+        ws = Workspace.open(spaces[v.ws_key])
+        g = ws.stage_record("gaussians")
+        f = ws.stage_record("gaussian_features")
+        m = read_gaussians_ply(ws.path("gaussians.ply"))
+        key_scale = m.log_scales.detach()[m.is_key].exp().max(dim=1).values
+        rows.append(
+            {
+                "preset": v.gaussians,
+                "gaussians": g["gaussians"],
+                "key": int(m.is_key.sum()),
+                "minutes": g["train_seconds"] / 60,
+                "psnr": g.get("test_psnr"),
+                "ssim": g.get("test_ssim"),
+                "key_scale_mm": 1000 * float(key_scale.median()),
+                "explained": 100 * f["explained_variance"],
+                "render_cos": f["render_cosine"],
+            }
+        )
+        if len(rows) == 1:
+            (out / "report" / "gaussians_render.png").write_bytes(
+                ws.path("renders.png").read_bytes()
+            )
+    return rows
+
+
+def write_index(
+    out: Path,
+    rows: list[dict],
+    bench: dict,
+    figs: list[str],
+    meta: dict,
+    gauss: list[dict],
+):
     cols = [
         ("method", "name", ""),
         ("map MB", "map_mb", ".2f"),
@@ -321,6 +439,7 @@ def write_index(out: Path, rows: list[dict], bench: dict, figs: list[str], meta:
         "",
         "![latency vs accuracy](latency_accuracy.png)",
         "",
+        *_gaussian_section(gauss),
         "## Matches on test frames",
         "",
         "Green: PnP inliers; red: matches RANSAC rejected.",
@@ -339,6 +458,42 @@ def write_index(out: Path, rows: list[dict], bench: dict, figs: list[str], meta:
     (out / "report" / "index.md").write_text("\n".join(text))
 
 
+def _gaussian_section(gauss: list[dict]) -> list[str]:
+    if not gauss:
+        return [
+            "Gaussian rows (alpha-blended features, learned scores, Lreg ablation) "
+            "are left out: run `splatloc-demo --gaussians` for them.",
+            "",
+        ]
+    cols = [
+        ("Gaussian preset", "preset", ""),
+        ("Gaussians", "gaussians", ","),
+        ("key", "key", ","),
+        ("train min", "minutes", ".1f"),
+        ("test PSNR dB", "psnr", ".2f"),
+        ("test SSIM", "ssim", ".3f"),
+        ("median key scale mm", "key_scale_mm", ".1f"),
+        ("PCA variance kept %", "explained", ".1f"),
+        ("alpha render cosine", "render_cos", ".3f"),
+    ]
+    return [
+        "## Gaussian maps",
+        "",
+        table(gauss, cols),
+        "",
+        "PSNR/SSIM: renders at held-out test poses vs the ground truth at 640x480 "
+        "(LPIPS needs network weights that cannot be fetched here). Key scale: the "
+        "median largest axis of the key Gaussians, which Lreg pulls to "
+        "delta (1 - marker). Alpha render cosine: decoded alpha-blended latents vs "
+        "the keyframes' descriptor maps, per pixel.",
+        "",
+        "Render | ground truth | rendered landmark score:",
+        "",
+        "![gaussians](gaussians_render.png)",
+        "",
+    ]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="splatloc-demo",
@@ -352,11 +507,19 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="the tiny scene and four variants (about 3 minutes)",
     )
+    p.add_argument(
+        "--gaussians",
+        action="store_true",
+        help="also train Gaussian maps for the alpha-blended features, learned-score "
+        "and Lreg rows (about 45 more minutes on the room)",
+    )
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     t0 = time.perf_counter()
     preset = "tiny" if a.quick else "room"
-    variants = VARIANTS_QUICK if a.quick else VARIANTS_FULL
+    variants = (VARIANTS_QUICK if a.quick else VARIANTS_FULL) + (
+        VARIANTS_GAUSSIANS if a.gaussians else ()
+    )
     out = a.out
     (out / "report").mkdir(parents=True, exist_ok=True)
     data = step_scene(out, preset, a.seed)
@@ -408,7 +571,8 @@ def main(argv: list[str] | None = None) -> int:
         "train_frames": len(ds.train),
         "test_frames": len(ds.test),
     }
-    write_index(out, rows, bench, figs, meta)
+    gauss = gaussian_summary(out, spaces, variants)
+    write_index(out, rows, bench, figs, meta, gauss)
     (out / "report" / "results.json").write_text(json.dumps(rows, indent=2))
     r = rows[0]
     log(

@@ -1,5 +1,6 @@
 """Gaussian trainer: losses fall, key Gaussians stay put, scores are learned,
-metrics have known answers, the PLY round-trips, bad input is named."""
+metrics have known answers, the PLY round-trips, alpha-blended features render
+what they were fitted to, bad input is named."""
 
 from __future__ import annotations
 
@@ -13,6 +14,11 @@ from skimage.metrics import structural_similarity
 
 from splatloc_rt.camera import Camera
 from splatloc_rt.geometry import look_at, transform_points
+from splatloc_train.gaussians.features import (
+    AlphaFeatureConfig,
+    fit_alpha_features,
+    pca_decoder,
+)
 from splatloc_train.gaussians.model import GaussianModel
 from splatloc_train.gaussians.train import (
     GaussianTrainConfig,
@@ -285,3 +291,81 @@ def test_bad_input_is_named(tmp_path):
     (tmp_path / "x.ply").write_bytes(b"ply\nformat ascii 1.0\nend_header\n")
     with pytest.raises(ValueError, match="binary_little_endian"):
         read_gaussians_ply(tmp_path / "x.ply")
+
+
+def wall_descriptors(points: np.ndarray) -> np.ndarray:
+    """A smooth unit 8-d descriptor of a world point on the wall (x, y)."""
+    x, y = points[..., 0], points[..., 1]
+    d = np.stack(
+        [np.cos(4 * x), np.sin(4 * x), np.cos(5 * y), np.sin(5 * y)]
+        + [np.full_like(x, 0.3 * k) for k in range(1, 5)],
+        -1,
+    )
+    return (d / np.linalg.norm(d, axis=-1, keepdims=True)).astype(np.float32)
+
+
+def wall_descriptor_views(frames) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(descriptor map, T_wc) of each wall frame, from its depth and pose."""
+    u, v = np.meshgrid(np.arange(CAM.width), np.arange(CAM.height))
+    pix = np.stack([u.ravel(), v.ravel()], 1).astype(np.float64)
+    views = []
+    for _, depth, T_wc, _ in frames:
+        p = transform_points(T_wc, CAM.backproject(pix, depth.ravel()))
+        views.append((wall_descriptors(p).reshape(CAM.height, CAM.width, -1), T_wc))
+    return views
+
+
+def test_pca_decoder_recovers_a_low_rank_space():
+    rng = np.random.default_rng(0)
+    basis = np.linalg.qr(rng.normal(size=(12, 3)))[0].T  # [3, 12] orthonormal
+    x = 0.2 + rng.normal(size=(500, 3)) @ basis
+    mean, b, kept = pca_decoder(x, 3)
+    assert kept == pytest.approx(1.0, abs=1e-9)
+    np.testing.assert_allclose(b @ b.T, np.eye(3), atol=1e-5)
+    np.testing.assert_allclose(mean + ((x - mean) @ b.T) @ b, x, atol=1e-5)
+    _, _, kept2 = pca_decoder(x, 2)
+    assert 0.3 < kept2 < 1.0
+
+
+def test_alpha_features_render_the_maps_and_sit_on_the_gaussians(trained):
+    frames, res = trained
+    views = wall_descriptor_views(frames)
+    cfg = AlphaFeatureConfig(dim=4, downscale=1, iterations=120, lr=0.02)
+    f = fit_alpha_features(
+        res.model, CAM, views, cfg, progress=False, log=lambda s: None
+    )
+    assert f.latent.shape == (len(res.model), 4) and f.basis.shape == (4, 8)
+    assert f.explained_variance > 0.99  # the descriptors span 4 dimensions + mean
+    assert f.history[-1] < 0.5 * f.history[0]
+    assert f.render_cosine > 0.98
+    # A single opaque wall: each Gaussian's own latent is close to the truth there.
+    xyz = res.model.means.detach().numpy()
+    cos = np.sum(f.at(res.model, xyz) * wall_descriptors(xyz), axis=1)
+    assert np.median(cos) > 0.95
+
+
+def test_alpha_features_name_bad_input(trained):
+    frames, res = trained
+    views = wall_descriptor_views(frames[:1])
+    with pytest.raises(ValueError, match="views is empty"):
+        fit_alpha_features(res.model, CAM, [], progress=False)
+    with pytest.raises(ValueError, match=r"views\[0\] descriptor map must be"):
+        fit_alpha_features(
+            res.model, CAM, [(views[0][0][:-1], views[0][1])], progress=False
+        )
+    with pytest.raises(ValueError, match="no Gaussians"):
+        fit_alpha_features(GaussianModel(), CAM, views, progress=False)
+    with pytest.raises(ValueError, match="dim must be >= 1"):
+        AlphaFeatureConfig(dim=0)
+    with pytest.raises(ValueError, match=r"dim must be in \[1, 8\]"):
+        pca_decoder(np.ones((4, 8)) + np.eye(4, 8), 9)
+    f = fit_alpha_features(
+        res.model,
+        CAM,
+        views,
+        AlphaFeatureConfig(dim=2, downscale=1, iterations=2),
+        progress=False,
+        log=lambda s: None,
+    )
+    with pytest.raises(ValueError, match="fit them on this model"):
+        f.at(small_model(), np.zeros((1, 3)))

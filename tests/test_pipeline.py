@@ -8,7 +8,7 @@ import pytest
 from e2e import E2E_CONFIG_OVERRIDES, e2e_train_config
 
 from splatloc_rt.mapfile import MapFile
-from splatloc_train.train import one_per_voxel, train
+from splatloc_train.train import STAGES, one_per_voxel, train
 from splatloc_train.workspace import Workspace, WorkspaceError
 
 
@@ -17,8 +17,16 @@ def test_training_writes_every_stage(e2e_scene, e2e_workspace):
     ws = Workspace.open(ws_path)
     st = summary["stages"]
     n_kf = len(range(0, len(e2e_scene.train), 5))
-    assert set(st) == {"observe", "field", "gaussians", "landmarks", "keyframes"}
-    assert st["gaussians"]["skipped"]  # the test config trains no Gaussians
+    assert set(st) == {
+        "observe",
+        "field",
+        "gaussians",
+        "gaussian_features",
+        "landmarks",
+        "keyframes",
+    }
+    # the test config trains no Gaussians
+    assert st["gaussians"]["skipped"] and st["gaussian_features"]["skipped"]
     assert st["observe"]["keyframes"] == n_kf and st["observe"]["key_points"] > 500
     assert st["field"]["holdout_cosine"] > 0.85  # 3 epochs; the fast preset: 0.98
     assert st["landmarks"]["landmarks"] == E2E_CONFIG_OVERRIDES["landmarks"]
@@ -37,7 +45,7 @@ def test_rerun_skips_finished_stages(e2e_scene, e2e_workspace):
     ws_path, _, _ = e2e_workspace
     lines: list[str] = []
     train(e2e_scene, ws_path, e2e_train_config(), progress=False, log=lines.append)
-    assert sum("up to date, skipped" in ln for ln in lines) == 5
+    assert sum("up to date, skipped" in ln for ln in lines) == len(STAGES)
 
 
 def test_one_per_voxel_keeps_the_best():
@@ -102,6 +110,16 @@ def test_inspect_and_export_cli(e2e_workspace, e2e_map, tmp_path):
     header = ply.read_bytes()[:600].decode("ascii", "replace")
     for prop in ("f_dc_0", "opacity", "scale_0", "rot_0", "landmark_score"):
         assert f"property float {prop}\n" in header
+
+
+def test_alpha_export_needs_gaussians(e2e_workspace, tmp_path, capsys):
+    from splatloc_export.cli import main as export_main
+
+    out = tmp_path / "m.slmap"
+    args = [str(e2e_workspace[0]), str(out), "--baked-from", "alpha"]
+    assert export_main(args) == 2
+    assert "train it with a gaussians preset" in capsys.readouterr().err
+    assert not out.exists()
 
 
 def test_export_refuses_partial_workspace(tmp_path, capsys):

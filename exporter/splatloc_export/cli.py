@@ -76,9 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--precision", choices=["fp32", "fp16", "int8"], default="fp16")
     p.add_argument(
         "--baked-from",
-        choices=["fused", "field"],
+        choices=["fused", "field", "alpha"],
         default="fused",
-        help="baked descriptors from the fused feature volume or the distilled field",
+        help="baked descriptors from the fused feature volume, the distilled field, "
+        "or the Gaussians' alpha-blended latents (the LangSplat-style baseline)",
     )
     p.add_argument(
         "--extractor-size",

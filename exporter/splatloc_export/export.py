@@ -42,9 +42,11 @@ class ExportConfig:
     an ONNX decoder the runtime evaluates ("decoder"), or both."""
     precision: Literal["fp32", "fp16", "int8"] = "fp16"
     """Storage of baked descriptors."""
-    baked_from: Literal["fused", "field"] = "fused"
+    baked_from: Literal["fused", "field", "alpha"] = "fused"
     """Baked descriptors from the fused feature volume at the landmarks (default:
-    more discriminative) or from the distilled field (the paper's decoder)."""
+    more discriminative), from the distilled field (the paper's decoder), or from
+    the alpha-blended latents of the landmarks' key Gaussians (the LangSplat-style
+    baseline; needs a workspace with Gaussians)."""
     extractor_size: tuple[int, int] | None = None
     """(width, height) of the extractor graph; None = the keyframes' image size."""
     max_keypoints: int = 1024
@@ -64,9 +66,9 @@ class ExportConfig:
             raise ValueError(
                 f"precision must be fp32, fp16 or int8, not {self.precision}"
             )
-        if self.baked_from not in ("fused", "field"):
+        if self.baked_from not in ("fused", "field", "alpha"):
             raise ValueError(
-                f"baked_from must be fused or field, not {self.baked_from}"
+                f"baked_from must be fused, field or alpha, not {self.baked_from}"
             )
         if self.max_keypoints < 1:
             raise ValueError("max_keypoints must be >= 1")
@@ -90,7 +92,7 @@ def workspace_hash(ws: Workspace) -> str:
 def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapContents:
     """Collect everything a map holds from a finished workspace."""
     from splatloc_train.features.weights import WEIGHTS_SHA256
-    from splatloc_train.train import load_field, scene_box
+    from splatloc_train.train import load_alpha_features, load_field, scene_box
 
     from .onnx_decoder import export_decoder
     from .onnx_extractor import export_extractor
@@ -140,8 +142,11 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
     if cfg.descriptors in ("baked", "both"):
         if cfg.baked_from == "fused":
             baked = lm["descriptors"].astype(np.float32)
-        else:
+        elif cfg.baked_from == "field":
             baked = field.predict(xyz.astype(np.float32))
+        else:
+            model, feats = load_alpha_features(ws)
+            baked = feats.at(model, xyz)
     if cfg.descriptors in ("decoder", "both"):
         decoder = DecoderGraph(export_decoder(field), field.descriptor_dim)
     return MapContents(

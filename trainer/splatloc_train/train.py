@@ -8,12 +8,15 @@ re-run skips finished stages and redoes changed ones and everything after them):
    TSDF/feature volume, and the sparse keypoints' descriptors are kept for retrieval.
    The fused surface is meshed and sampled.
 2. ``field`` — the hash-grid descriptor field is distilled on the surface samples.
-3. ``landmarks`` — saliency of the key points over the keyframes, greedy selection.
-4. ``keyframes`` — retrieval codebook, a global descriptor per keyframe, and the
+3. ``gaussians`` — (optional) the Gaussian map with learned landmark scores.
+4. ``gaussian_features`` — (with Gaussians) alpha-blended per-Gaussian latents, the
+   LangSplat-style baseline of the descriptor field.
+5. ``landmarks`` — saliency of the key points over the keyframes, greedy selection.
+6. ``keyframes`` — retrieval codebook, a global descriptor per keyframe, and the
    landmarks each keyframe sees.
 
-Until the Gaussian trainer lands, the significance term ``Sig`` is the extractor's
-score at the spawning pixel (what the official code uses at test time).
+The significance term ``Sig`` is the extractor's score at the spawning pixel (what
+the official code uses at test time) unless ``landmark_score="learned"``.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from .features.extractor import AlikedExtractor
 from .features.keypoints import KeypointConfig
 from .field import DescriptorField, DistillConfig, FieldConfig, distill
 from .fusion import FeatureVolume, FusionConfig
+from .gaussians.features import AlphaFeatureConfig
 from .keyframes import select_keyframes, spawn_points, to_csr, visible_landmarks
 from .landmarks import (
     Saliency,
@@ -88,7 +92,13 @@ class TrainConfig:
     selection: SelectionConfig = dataclasses.field(default_factory=SelectionConfig)
     gaussians: str | None = None
     """Gaussian-splatting preset (``splatloc_train.gaussians.train.PRESETS``:
-    "fast", "default") trained after ``observe``; None skips the stage."""
+    "fast", "default", "fast-noreg") trained after ``observe``; None skips the
+    stage."""
+    alpha_features: AlphaFeatureConfig = dataclasses.field(
+        default_factory=AlphaFeatureConfig
+    )
+    """Alpha-blended per-Gaussian features (the LangSplat-style baseline, exported
+    with ``--baked-from alpha``), fitted whenever Gaussians are trained."""
     landmark_score: str = "spawn"
     """``Sig`` of the saliency: "spawn" (the extractor score at the spawning pixel,
     what the official code uses at test time) or "learned" (the Gaussians' learned
@@ -139,7 +149,7 @@ class _Run:
         return tqdm(it, disable=not self.progress, **kw)
 
 
-def _stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
+def stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
     """Each stage's config includes everything upstream, so a change propagates."""
     d = c.to_dict()
     observe = {
@@ -161,6 +171,7 @@ def _stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
         "observe": observe,
         "field": {**observe, "field": d["field"], "distill": d["distill"]},
         "gaussians": gauss,
+        "gaussian_features": {**gauss, "alpha_features": d["alpha_features"]},
         "landmarks": {
             **gauss,
             "landmark_score": c.landmark_score,
@@ -385,6 +396,74 @@ def _gaussians(run: _Run) -> dict[str, Any]:
     return rec
 
 
+def _gaussian_features(run: _Run) -> dict[str, Any]:
+    """Fit the alpha-blended latent of every Gaussian to the keyframes' dense
+    descriptor maps (block means at the fitting resolution, renormalised)."""
+    from .gaussians.features import fit_alpha_features
+    from .gaussians.train import downscaled_camera, pixel_blocks, read_gaussians_ply
+
+    cfg = run.config
+    if cfg.gaussians is None:
+        return {"files": [], "skipped": True}
+    s = cfg.alpha_features.downscale
+    kf = run.ws.load_arrays("observations")["keyframe_index"]
+    extractor = AlikedExtractor.pretrained(cfg.extractor)
+    views = []
+    with torch.inference_mode():
+        for i in run.bar(kf, desc="descriptor maps", unit="kf"):
+            f = run.train[int(i)]
+            desc, _ = extractor.dense(torch.from_numpy(f.rgb))
+            d = pixel_blocks(desc[0].permute(1, 2, 0).numpy(), s).mean(2)
+            d /= np.maximum(np.linalg.norm(d, axis=2, keepdims=True), 1e-12)
+            views.append((d, f.T_wc))
+    model = read_gaussians_ply(run.ws.path("gaussians.ply"))
+    res = fit_alpha_features(
+        model,
+        downscaled_camera(run.train.camera, s),
+        views,
+        cfg.alpha_features,
+        progress=run.progress,
+        log=run.log,
+    )
+    files = [
+        run.ws.save_arrays(
+            "gaussian_features",
+            latent=res.latent.astype(np.float16),
+            mean=res.mean,
+            basis=res.basis,
+        )
+    ]
+    return {
+        "files": files,
+        "explained_variance": res.explained_variance,
+        "render_cosine": res.render_cosine,
+        "l1_per_pass": list(res.history),
+    }
+
+
+def load_alpha_features(ws: Workspace) -> tuple[Any, Any]:
+    """(Gaussian model, alpha features) of a workspace whose Gaussians were
+    trained."""
+    from .gaussians.features import AlphaFeatures
+    from .gaussians.train import read_gaussians_ply
+
+    rec = ws.stage_record("gaussian_features")
+    if rec.get("skipped"):
+        raise ValueError(
+            "the workspace has no Gaussians: train it with a gaussians preset "
+            "(splatloc-train --preset default) for alpha-blended features"
+        )
+    a = ws.load_arrays("gaussian_features")
+    feats = AlphaFeatures(
+        latent=a["latent"].astype(np.float32),
+        mean=a["mean"],
+        basis=a["basis"],
+        explained_variance=rec["explained_variance"],
+        render_cosine=rec["render_cosine"],
+    )
+    return read_gaussians_ply(ws.path("gaussians.ply")), feats
+
+
 def _keyframe_depths(run: _Run, kf: np.ndarray) -> np.ndarray:
     return np.stack(
         [run.train[int(i)].depth for i in run.bar(kf, desc="load depth", unit="kf")]
@@ -546,6 +625,7 @@ STAGES: dict[str, Callable[[_Run], dict[str, Any]]] = {
     "observe": _observe,
     "field": _field,
     "gaussians": _gaussians,
+    "gaussian_features": _gaussian_features,
     "landmarks": _landmarks,
     "keyframes": _keyframes,
 }
@@ -566,7 +646,7 @@ def train(
         {"dataset": str(dataset.root), "format": dataset.format},
     )
     run = _Run(ws, dataset, cfg, progress, log)
-    configs = _stage_configs(cfg)
+    configs = stage_configs(cfg)
     summary: dict[str, Any] = {"stages": {}}
     with open(ws.path("train.log"), "a") as logfile:
 

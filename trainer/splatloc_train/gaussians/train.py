@@ -157,6 +157,8 @@ class GaussianTrainConfig:
 PRESETS: dict[str, GaussianTrainConfig] = {
     "fast": GaussianTrainConfig(refine_iterations=1000),
     "default": GaussianTrainConfig(),
+    # the paper's ablation: key-Gaussian regularization off
+    "fast-noreg": GaussianTrainConfig(refine_iterations=1000, reg_weight=0.0),
 }
 """Named configs. ``fast`` on the generated ``room`` (60 keyframes of 640x480,
 trained at 320x240; 2 cores shared with other jobs, load ~5): 1600 steps in 1290 s
@@ -234,7 +236,7 @@ def _check_frames(frames: Sequence[FrameTuple], camera: Camera) -> None:
             raise ValueError(f"frames[{i}] score must be finite and in [0, 1]")
 
 
-def _training_camera(camera: Camera, s: int) -> Camera:
+def downscaled_camera(camera: Camera, s: int) -> Camera:
     """The camera of images cropped to a multiple of ``s`` and shrunk by ``s``."""
     w, h = camera.width // s, camera.height // s
     if w < 16 or h < 16:
@@ -243,7 +245,7 @@ def _training_camera(camera: Camera, s: int) -> Camera:
     return cropped.scaled(w, h)
 
 
-def _blocks(a: np.ndarray, s: int) -> np.ndarray:
+def pixel_blocks(a: np.ndarray, s: int) -> np.ndarray:
     """[h, w, s*s, ...] view of the s x s blocks of ``a`` (cropped to fit)."""
     h, w = a.shape[0] // s, a.shape[1] // s
     b = a[: h * s, : w * s].reshape(h, s, w, s, *a.shape[2:])
@@ -253,12 +255,12 @@ def _blocks(a: np.ndarray, s: int) -> np.ndarray:
 def _prepare(f: FrameTuple, cfg: GaussianTrainConfig) -> _View:
     rgb, depth, T_wc, score = f
     s = cfg.downscale
-    rgb_s = np.rint(_blocks(rgb.astype(np.float32), s).mean(2)).astype(np.uint8)
-    d = _blocks(np.asarray(depth, np.float32), s)
+    rgb_s = np.rint(pixel_blocks(rgb.astype(np.float32), s).mean(2)).astype(np.uint8)
+    d = pixel_blocks(np.asarray(depth, np.float32), s)
     d_mean = d.mean(2)
     ok = (d.min(2) > 0) & (np.ptp(d, axis=2) <= cfg.depth_edge_tolerance * d_mean)
     depth_s = np.where(ok, d_mean, 0.0).astype(np.float32)
-    score_s = _blocks(np.asarray(score, np.float32), s).mean(2)
+    score_s = pixel_blocks(np.asarray(score, np.float32), s).mean(2)
     T_wc = np.asarray(T_wc, np.float64)
     return _View(
         rgb=torch.from_numpy(rgb_s.astype(np.float32) / 255.0),
@@ -576,7 +578,7 @@ def train_gaussians(
     seen by ``camera``, incrementally then refined (module docstring)."""
     _check_frames(frames, camera)
     start = time.perf_counter()
-    cam = _training_camera(camera, config.downscale)
+    cam = downscaled_camera(camera, config.downscale)
     views = [_prepare(f, config) for f in frames]
     mapping_steps = len(views) * config.iterations_per_keyframe
     total = mapping_steps + config.refine_iterations
@@ -629,26 +631,30 @@ def train_gaussians(
     )
 
 
-def learned_scores(model: GaussianModel, points: np.ndarray) -> np.ndarray:
-    """Learned landmark score (sigmoid of the score logit, in [0, 1]) of the key
-    Gaussian nearest to each point [N, 3] (the one spawned there, for key points of
-    the same keyframes)."""
+def nearest_key_gaussians(model: GaussianModel, points: np.ndarray) -> np.ndarray:
+    """Row of the key Gaussian nearest to each point [N, 3] (the one spawned there,
+    for key points of the same keyframes): how a landmark finds its Gaussian."""
     from scipy.spatial import cKDTree
 
     pts = np.asarray(points, np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
         raise ValueError(f"points must be a finite [N, 3] array, got {pts.shape}")
-    key = model.is_key.numpy()
-    if not key.any():
+    key = np.flatnonzero(model.is_key.numpy())
+    if len(key) == 0:
         raise ValueError(
             "the model has no key Gaussians: train it on frames whose "
             "score maps pass key_score_threshold"
         )
+    _, nn = cKDTree(model.means.detach().numpy()[key]).query(pts)
+    return key[nn]
+
+
+def learned_scores(model: GaussianModel, points: np.ndarray) -> np.ndarray:
+    """Learned landmark score (sigmoid of the score logit, in [0, 1]) of the key
+    Gaussian nearest to each point [N, 3]."""
+    rows = nearest_key_gaussians(model, points)
     with torch.no_grad():
-        centres = model.means[model.is_key].numpy()
-        scores = torch.sigmoid(model.score_logits[model.is_key]).numpy()
-    _, nn = cKDTree(centres).query(pts)
-    return scores[nn].astype(np.float32)
+        return torch.sigmoid(model.score_logits[rows]).numpy().astype(np.float32)
 
 
 def render_views(
