@@ -158,3 +158,20 @@ def test_retrieval_ranks_the_true_nearest_keyframe_first(e2e_scene, e2e_map):
             top, _ = rank(vlad(ex(f.rgb).descriptors, cb), db, 3)
             hits.append(int(np.argmax(overlap)) in top.tolist())
         assert np.mean(hits) >= 0.8, hits
+
+
+def test_train_config_names_bad_combinations(tmp_path, capsys):
+    from splatloc_train.cli import main as train_main
+    from splatloc_train.train import TrainConfig
+
+    with pytest.raises(ValueError, match="needs Gaussians"):
+        TrainConfig(landmark_score="learned")
+    with pytest.raises(ValueError, match="gaussians must be one of"):
+        TrainConfig(gaussians="slow")
+    with pytest.raises(ValueError, match="landmark_selection must be"):
+        TrainConfig(landmark_selection="random")
+    TrainConfig(gaussians="fast-noreg", landmark_score="learned")  # the ablation
+    with pytest.raises(SystemExit):
+        train_main([str(tmp_path), str(tmp_path / "ws"), "--landmark-score", "learned"])
+    assert "--gaussians fast" in capsys.readouterr().err
+    assert not (tmp_path / "ws").exists()

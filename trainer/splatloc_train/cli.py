@@ -8,7 +8,8 @@ import sys
 import time
 
 from .data import open_dataset
-from .train import PRESETS, train
+from .gaussians.train import PRESETS as GAUSSIAN_PRESETS
+from .train import PRESETS, TrainConfig, train
 
 
 def _summary_lines(s: dict) -> list[str]:
@@ -39,10 +40,38 @@ def _summary_lines(s: dict) -> list[str]:
                     f"PSNR {g['test_psnr']:.2f} dB, SSIM {g['test_ssim']:.3f}",
                 )
             )
+    af = st.get("gaussian_features", {})
+    if "render_cosine" in af:
+        rows.append(
+            (
+                "alpha features",
+                f"PCA keeps {100 * af['explained_variance']:.1f} %, render cosine "
+                f"{af['render_cosine']:.3f}",
+            )
+        )
     rows += [(f"time {k}", f"{v['seconds']:.1f} s") for k, v in st.items()]
     rows.append(("peak memory", f"{s['peak_rss_mb']:.0f} MB"))
     w = max(len(k) for k, _ in rows)
     return [f"  {k:<{w}}  {v}" for k, v in rows]
+
+
+def _config(a: argparse.Namespace) -> TrainConfig:
+    cfg = PRESETS[a.preset]
+    if a.extractor:
+        cfg = dataclasses.replace(cfg, extractor=a.extractor)
+    if a.gaussians:
+        cfg = dataclasses.replace(
+            cfg, gaussians=None if a.gaussians == "none" else a.gaussians
+        )
+    if a.landmarks is not None:
+        if a.landmarks < 1:
+            raise ValueError("--landmarks must be >= 1")
+        cfg = dataclasses.replace(
+            cfg, selection=dataclasses.replace(cfg.selection, n_landmarks=a.landmarks)
+        )
+    if a.landmark_score:
+        cfg = dataclasses.replace(cfg, landmark_score=a.landmark_score)
+    return cfg
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,6 +91,12 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="feature network (default: the preset's)",
     )
+    p.add_argument(
+        "--gaussians",
+        choices=["none", *sorted(GAUSSIAN_PRESETS)],
+        default=None,
+        help="Gaussian map preset (default: the preset's; fast-noreg = Lreg off)",
+    )
     p.add_argument("--landmarks", type=int, default=None, help="landmarks to select")
     p.add_argument(
         "--landmark-score",
@@ -71,17 +106,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     a = p.parse_args(argv)
-    cfg = PRESETS[a.preset]
-    if a.extractor:
-        cfg = dataclasses.replace(cfg, extractor=a.extractor)
-    if a.landmarks is not None:
-        if a.landmarks < 1:
-            p.error("--landmarks must be >= 1")
-        cfg = dataclasses.replace(
-            cfg, selection=dataclasses.replace(cfg.selection, n_landmarks=a.landmarks)
-        )
-    if a.landmark_score:
-        cfg = dataclasses.replace(cfg, landmark_score=a.landmark_score)
+    try:
+        cfg = _config(a)
+    except ValueError as e:
+        p.error(str(e))
     try:
         ds = open_dataset(a.data, a.format)
     except (ValueError, FileNotFoundError) as e:

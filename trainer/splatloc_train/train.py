@@ -109,6 +109,30 @@ class TrainConfig:
     seed: int = 0
     """Seed of point subsampling, surface sampling and field initialisation."""
 
+    def __post_init__(self) -> None:
+        from .gaussians.train import PRESETS as GAUSSIAN_PRESETS
+
+        if self.gaussians is not None and self.gaussians not in GAUSSIAN_PRESETS:
+            raise ValueError(
+                f"gaussians must be one of {sorted(GAUSSIAN_PRESETS)} or None, "
+                f"got {self.gaussians!r}"
+            )
+        if self.landmark_score not in ("spawn", "learned"):
+            raise ValueError(
+                f"landmark_score must be 'spawn' or 'learned', "
+                f"got {self.landmark_score!r}"
+            )
+        if self.landmark_score == "learned" and self.gaussians is None:
+            raise ValueError(
+                "landmark_score='learned' needs Gaussians: set gaussians to a preset "
+                "(splatloc-train --gaussians fast)"
+            )
+        if self.landmark_selection not in ("saliency", "uniform"):
+            raise ValueError(
+                f"landmark_selection must be 'saliency' or 'uniform', "
+                f"got {self.landmark_selection!r}"
+            )
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
@@ -352,11 +376,6 @@ def _gaussians(run: _Run) -> dict[str, Any]:
     cfg = run.config
     if cfg.gaussians is None:
         return {"files": [], "skipped": True}
-    if cfg.gaussians not in GAUSSIAN_PRESETS:
-        raise ValueError(
-            f"gaussians must be one of {sorted(GAUSSIAN_PRESETS)} or None, "
-            f"got {cfg.gaussians!r}"
-        )
     kf = run.ws.load_arrays("observations")["keyframe_index"]
     extractor = AlikedExtractor.pretrained(cfg.extractor)
     frames = []
@@ -511,17 +530,11 @@ def _landmarks(run: _Run) -> dict[str, Any]:
     depths = _keyframe_depths(run, kf)
     if cfg.landmark_score == "spawn":
         sig = kp["score"][cand]
-    elif cfg.landmark_score == "learned":
+    else:
         from .gaussians.train import learned_scores, read_gaussians_ply
 
-        if cfg.gaussians is None:
-            raise ValueError("landmark_score='learned' needs a gaussians preset")
         model = read_gaussians_ply(run.ws.path("gaussians.ply"))
         sig = learned_scores(model, kp["xyz"][cand])
-    else:
-        raise ValueError(
-            f"landmark_score must be 'spawn' or 'learned', got {cfg.landmark_score!r}"
-        )
     sal = saliency(
         kp["xyz"][cand],
         np.clip(sig, 0.0, 1.0),
@@ -539,15 +552,10 @@ def _landmarks(run: _Run) -> dict[str, Any]:
     if cfg.landmark_selection == "saliency":
         sel = select_landmarks(kp["xyz"][cand], sal.total, cfg.selection)
         picked, radii = sel.indices, sel.radii
-    elif cfg.landmark_selection == "uniform":
+    else:
         n = min(cfg.selection.n_landmarks, len(cand))
         rng = np.random.default_rng(cfg.seed)
         picked, radii = np.sort(rng.choice(len(cand), n, replace=False)), np.zeros(1)
-    else:
-        raise ValueError(
-            f"landmark_selection must be 'saliency' or 'uniform', "
-            f"got {cfg.landmark_selection!r}"
-        )
     ids = cand[picked]
     files = [
         run.ws.save_arrays(
