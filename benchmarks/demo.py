@@ -333,11 +333,15 @@ def make_figures(out: Path, data: Path, main_map: Path, rec: list[dict]) -> list
     return names
 
 
-def gaussian_summary(out: Path, spaces: dict[str, Path], variants) -> list[dict]:
+def gaussian_summary(
+    out: Path, data: Path, spaces: dict[str, Path], variants
+) -> list[dict]:
     """Per trained Gaussian preset: rendering quality on test views, training time,
     key-Gaussian scales, and the fit of the alpha-blended features; the first
     preset's render comparison is copied into the report."""
+    from splatloc_train.data import open_dataset
     from splatloc_train.gaussians.train import read_gaussians_ply
+    from splatloc_train.train import test_view_metrics
     from splatloc_train.workspace import Workspace
 
     rows, seen = [], set()
@@ -350,14 +354,17 @@ def gaussian_summary(out: Path, spaces: dict[str, Path], variants) -> list[dict]
         f = ws.stage_record("gaussian_features")
         m = read_gaussians_ply(ws.path("gaussians.ply"))
         key_scale = m.log_scales.detach()[m.is_key].exp().max(dim=1).values
+        ev, _ = test_view_metrics(m, open_dataset(data).test)
         rows.append(
             {
                 "preset": v.gaussians,
                 "gaussians": g["gaussians"],
                 "key": int(m.is_key.sum()),
                 "minutes": g["train_seconds"] / 60,
-                "psnr": g.get("test_psnr"),
-                "ssim": g.get("test_ssim"),
+                "psnr": ev["psnr"],
+                "psnr_observed": ev["psnr_observed"],
+                "observed": 100 * ev["observed_fraction"],
+                "ssim": ev["ssim"],
                 "key_scale_mm": 1000 * float(key_scale.median()),
                 "explained": 100 * f["explained_variance"],
                 "render_cos": f["render_cosine"],
@@ -411,6 +418,16 @@ def write_index(
         "## Our map against the baselines",
         "",
         table(rows, cols),
+        "",
+        "Median latency per stage (ms; medians of each stage separately, so they "
+        "need not add up to the total):",
+        "",
+        table(
+            rows,
+            [("method", "name", "")]
+            + [(k, f"ms_{k}", ".1f") for k in STAGES]
+            + [("total", "total", ".0f")],
+        ),
         "",
         "Method notes:",
         "",
@@ -471,6 +488,8 @@ def _gaussian_section(gauss: list[dict]) -> list[str]:
         ("key", "key", ","),
         ("train min", "minutes", ".1f"),
         ("test PSNR dB", "psnr", ".2f"),
+        ("PSNR covered dB", "psnr_observed", ".2f"),
+        ("covered %", "observed", ".0f"),
         ("test SSIM", "ssim", ".3f"),
         ("median key scale mm", "key_scale_mm", ".1f"),
         ("PCA variance kept %", "explained", ".1f"),
@@ -481,8 +500,11 @@ def _gaussian_section(gauss: list[dict]) -> list[str]:
         "",
         table(gauss, cols),
         "",
-        "PSNR/SSIM: renders at held-out test poses vs the ground truth at 640x480 "
-        "(LPIPS needs network weights that cannot be fetched here). Key scale: the "
+        "PSNR/SSIM: renders at 10 held-out test poses vs the ground truth at "
+        "640x480 (LPIPS needs network weights that cannot be fetched here); "
+        "'covered' counts only the pixels the map renders (alpha >= 0.5): the test "
+        "path sees wall parts no training view saw, which render black. Key scale: "
+        "the "
         "median largest axis of the key Gaussians, which Lreg pulls to "
         "delta (1 - marker). Alpha render cosine: decoded alpha-blended latents vs "
         "the keyframes' descriptor maps, per pixel.",
@@ -571,7 +593,7 @@ def main(argv: list[str] | None = None) -> int:
         "train_frames": len(ds.train),
         "test_frames": len(ds.test),
     }
-    gauss = gaussian_summary(out, spaces, variants)
+    gauss = gaussian_summary(out, data, spaces, variants)
     write_index(out, rows, bench, figs, meta, gauss)
     (out / "report" / "results.json").write_text(json.dumps(rows, indent=2))
     r = rows[0]
@@ -591,12 +613,14 @@ def _landmarks(path: Path) -> int:
         return m.landmarks.count
 
 
+STAGES = ("extract", "retrieve", "cull", "decode", "match", "pnp", "guided")
+"""Runtime stages, in order, whose median latencies the report lists."""
+
+
 def _row(name: str, description: str, s: dict, landmarks: int | None) -> dict:
-    other = sum(
-        s.get(f"median_ms_{k}", 0.0)
-        for k in ("retrieve", "cull", "decode", "match", "pnp", "guided")
-    )
+    other = sum(s.get(f"median_ms_{k}", 0.0) for k in STAGES[1:])
     return {
+        **{f"ms_{k}": s.get(f"median_ms_{k}") for k in STAGES},
         "name": name,
         "description": description,
         "map_mb": s.get("map_bytes", 0) / 1e6,

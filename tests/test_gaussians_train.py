@@ -101,6 +101,12 @@ def test_losses_decrease_and_renders_match_the_wall(trained):
     ev = evaluate_renders(res.model, CAM, [(f[0], f[2]) for f in frames])
     assert ev["frames"] == 4 and ev["psnr"] > 18 and ev["ssim"] > 0.8
     assert ev["psnr"] == pytest.approx(np.mean(ev["psnr_per_frame"]))
+    assert ev["observed_fraction"] > 0.9 and ev["psnr_observed"] >= ev["psnr"] - 0.1
+    # nothing rendered where the camera looks away from the wall
+    back = np.diag([-1.0, 1.0, -1.0, 1.0])
+    back[2, 3] = -2.0  # at z = -2 like the training views, facing -z
+    away = evaluate_renders(res.model, CAM, [(frames[0][0], back)])
+    assert away["observed_fraction"] == 0 and np.isnan(away["psnr_observed"])
 
 
 def test_learned_score_follows_the_supervising_map(trained):

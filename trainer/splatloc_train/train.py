@@ -366,7 +366,6 @@ def _gaussians(run: _Run) -> dict[str, Any]:
         PRESETS as GAUSSIAN_PRESETS,
     )
     from .gaussians.train import (
-        evaluate_renders,
         render_views,
         save_render_comparison,
         train_gaussians,
@@ -400,19 +399,39 @@ def _gaussians(run: _Run) -> dict[str, Any]:
         "iterations": res.iterations,
     }
     if "test" in run.dataset.splits:
-        test = run.dataset.test
-        pick = np.linspace(0, len(test) - 1, min(10, len(test))).astype(int)
-        views = [test[int(i)] for i in pick if test.valid[int(i)]]
-        ev = evaluate_renders(res.model, test.camera, [(v.rgb, v.T_wc) for v in views])
-        rec.update(test_psnr=ev["psnr"], test_ssim=ev["ssim"])
+        ev, views = test_view_metrics(res.model, run.dataset.test)
+        rec.update(
+            test_psnr=ev["psnr"],
+            test_ssim=ev["ssim"],
+            test_psnr_observed=ev["psnr_observed"],
+            test_observed_fraction=ev["observed_fraction"],
+        )
         shown = views[:: max(1, len(views) // 2)][:2]
-        renders = render_views(res.model, test.camera, [v.T_wc for v in shown])
+        renders = render_views(res.model, views[0].camera, [v.T_wc for v in shown])
         save_render_comparison(
             run.ws.path("renders.png"), renders, [v.rgb for v in shown]
         )
         rec["files"].append("renders.png")
-        run.log(f"gaussians: test-view PSNR {ev['psnr']:.2f} dB, SSIM {ev['ssim']:.3f}")
+        run.log(
+            f"gaussians: test-view PSNR {ev['psnr']:.2f} dB "
+            f"({ev['psnr_observed']:.2f} dB on the "
+            f"{100 * ev['observed_fraction']:.0f} % of pixels the map covers), "
+            f"SSIM {ev['ssim']:.3f}"
+        )
     return rec
+
+
+def test_view_metrics(
+    model: Any, test: Sequence, frames: int = 10
+) -> tuple[dict, list]:
+    """Rendering metrics of ``model`` on ``frames`` evenly spread valid test frames
+    (:func:`~splatloc_train.gaussians.train.evaluate_renders`), and those frames."""
+    from .gaussians.train import evaluate_renders
+
+    pick = np.linspace(0, len(test) - 1, min(frames, len(test))).astype(int)
+    views = [test[int(i)] for i in pick if test.valid[int(i)]]
+    ev = evaluate_renders(model, test.camera, [(v.rgb, v.T_wc) for v in views])
+    return ev, views
 
 
 def _gaussian_features(run: _Run) -> dict[str, Any]:

@@ -693,17 +693,29 @@ def evaluate_renders(
 ) -> dict:
     """PSNR and SSIM of renders at (rgb, T_wc) test frames against their images,
     averaged over frames (LPIPS is not computed: its network weights cannot be
-    fetched here)."""
+    fetched here). ``psnr_observed`` counts only pixels the model covers (rendered
+    alpha >= 0.5, ``observed_fraction`` of them): test views that see surfaces no
+    training view saw render black there."""
     if len(frames) == 0:
         raise ValueError("frames is empty: pass (rgb, T_wc) test frames")
     for i, (rgb, _) in enumerate(frames):
         camera.check_image(rgb, f"frames[{i}] rgb")
     renders = render_views(model, camera, [T for _, T in frames])
-    p = [psnr(r["rgb"], rgb) for r, (rgb, _) in zip(renders, frames, strict=True)]
-    s = [ssim(r["rgb"], rgb) for r, (rgb, _) in zip(renders, frames, strict=True)]
+    pairs = list(zip(renders, frames, strict=True))
+    p = [psnr(r["rgb"], rgb) for r, (rgb, _) in pairs]
+    s = [ssim(r["rgb"], rgb) for r, (rgb, _) in pairs]
+    seen = [r["alpha"] >= 0.5 for r, _ in pairs]
+    po = [
+        psnr(r["rgb"][m], rgb[m]) if m.any() else math.nan
+        for (r, (rgb, _)), m in zip(pairs, seen, strict=True)
+    ]
     return {
         "psnr": float(np.mean(p)),
         "ssim": float(np.mean(s)),
+        "psnr_observed": float(np.nanmean(po))
+        if not np.all(np.isnan(po))
+        else math.nan,
+        "observed_fraction": float(np.mean([m.mean() for m in seen])),
         "psnr_per_frame": p,
         "ssim_per_frame": s,
         "frames": len(frames),
