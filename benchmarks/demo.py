@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .report import ar_overlay, draw_matches, plot_errors, table
+from .report import ar_overlay, draw_matches, plot_errors, save_small, table
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,11 +112,18 @@ VARIANTS_FULL = (
 )
 VARIANTS_GAUSSIANS = (
     Variant(
-        "alpha-blended features",
+        "alpha-blended, per Gaussian",
         "LangSplat-style: 16-d latents per Gaussian fitted by alpha-blended "
-        "rendering of the keyframes' descriptor maps, PCA decoder; the landmarks' "
-        "key Gaussians give their descriptors (same landmarks as ours)",
+        "rendering of the keyframes' descriptor maps, PCA decoder; each landmark "
+        "takes its key Gaussian's own latent (same landmarks as ours)",
         baked_from="alpha",
+        gaussians="fast",
+    ),
+    Variant(
+        "alpha-blended, rendered",
+        "the same latents, rendered in each landmark's spawning keyframe and "
+        "sampled at its pixel",
+        baked_from="alpha-rendered",
         gaussians="fast",
     ),
     Variant(
@@ -371,8 +378,12 @@ def gaussian_summary(
             }
         )
         if len(rows) == 1:
-            (out / "report" / "gaussians_render.png").write_bytes(
-                ws.path("renders.png").read_bytes()
+            import cv2
+
+            save_small(
+                out / "report" / "gaussians_render.png",
+                cv2.imread(str(ws.path("renders.png"))),
+                max_width=1200,
             )
     return rows
 

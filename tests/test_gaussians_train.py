@@ -348,6 +348,19 @@ def test_alpha_features_render_the_maps_and_sit_on_the_gaussians(trained):
     xyz = res.model.means.detach().numpy()
     cos = np.sum(f.at(res.model, xyz) * wall_descriptors(xyz), axis=1)
     assert np.median(cos) > 0.95
+    # Read from the rendered latent maps instead: every point seen by view 1 gets
+    # the blend at its pixel, which is what the fit optimised.
+    poses = np.stack([fr[2] for fr in frames])
+    view = np.ones(len(xyz), np.int64)
+    got = f.rendered_at(res.model, xyz, view, poses, CAM)
+    cos_r = np.sum(got * wall_descriptors(xyz), axis=1)
+    assert np.median(cos_r) > 0.99 and np.median(cos_r) >= np.median(cos)
+    behind = xyz[:3] + [0.0, 0.0, -5.0]  # behind every camera: falls back to at()
+    np.testing.assert_allclose(
+        f.rendered_at(res.model, behind, view[:3], poses, CAM), f.at(res.model, behind)
+    )
+    with pytest.raises(ValueError, match="indices into T_wc"):
+        f.rendered_at(res.model, xyz[:2], np.array([0, 9]), poses, CAM)
 
 
 def test_alpha_features_name_bad_input(trained):

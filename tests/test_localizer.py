@@ -61,6 +61,17 @@ def test_unseen_view_is_not_a_confident_wrong_pose(loc, e2e_scene):
     assert not res.success and res.reason
 
 
+def test_guided_rematching_only_refines_an_acceptable_pose(e2e_map, e2e_scene):
+    f = e2e_scene.train[10]
+    with Localizer.from_file(e2e_map) as loc:
+        res = loc.localize(f.rgb, f.camera)
+    assert res.success and "guided" in res.timings_ms
+    opts = LocalizerOptions(guided_min_inliers=res.num_inliers + 10_000)
+    with Localizer.from_file(e2e_map, opts) as loc:
+        plain = loc.localize(f.rgb, f.camera)
+    assert "guided" not in plain.timings_ms and plain.num_inliers <= res.num_inliers
+
+
 def test_other_image_sizes_are_resized(loc, e2e_scene):
     import cv2
 

@@ -76,10 +76,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--precision", choices=["fp32", "fp16", "int8"], default="fp16")
     p.add_argument(
         "--baked-from",
-        choices=["fused", "field", "alpha"],
+        choices=["fused", "field", "alpha", "alpha-rendered"],
         default="fused",
         help="baked descriptors from the fused feature volume, the distilled field, "
-        "or the Gaussians' alpha-blended latents (the LangSplat-style baseline)",
+        "or the Gaussians' alpha-blended latents (the LangSplat-style baseline: "
+        "each landmark's key Gaussian, or rendered at its spawning keyframe)",
     )
     p.add_argument(
         "--extractor-size",

@@ -17,6 +17,7 @@ from typing import Literal
 import numpy as np
 
 from splatloc_rt import __version__
+from splatloc_rt.camera import Camera
 from splatloc_rt.mapfile import (
     Budgets,
     DecoderGraph,
@@ -42,11 +43,13 @@ class ExportConfig:
     an ONNX decoder the runtime evaluates ("decoder"), or both."""
     precision: Literal["fp32", "fp16", "int8"] = "fp16"
     """Storage of baked descriptors."""
-    baked_from: Literal["fused", "field", "alpha"] = "fused"
+    baked_from: Literal["fused", "field", "alpha", "alpha-rendered"] = "fused"
     """Baked descriptors from the fused feature volume at the landmarks (default:
     more discriminative), from the distilled field (the paper's decoder), or from
-    the alpha-blended latents of the landmarks' key Gaussians (the LangSplat-style
-    baseline; needs a workspace with Gaussians)."""
+    the Gaussians' alpha-blended latents (the LangSplat-style baseline; needs a
+    workspace with Gaussians): the landmarks' key Gaussians' own latents ("alpha")
+    or the latent maps rendered at the landmarks' spawning keyframes
+    ("alpha-rendered")."""
     extractor_size: tuple[int, int] | None = None
     """(width, height) of the extractor graph; None = the keyframes' image size."""
     max_keypoints: int = 1024
@@ -66,9 +69,10 @@ class ExportConfig:
             raise ValueError(
                 f"precision must be fp32, fp16 or int8, not {self.precision}"
             )
-        if self.baked_from not in ("fused", "field", "alpha"):
+        if self.baked_from not in ("fused", "field", "alpha", "alpha-rendered"):
             raise ValueError(
-                f"baked_from must be fused, field or alpha, not {self.baked_from}"
+                "baked_from must be fused, field, alpha or alpha-rendered, "
+                f"not {self.baked_from}"
             )
         if self.max_keypoints < 1:
             raise ValueError("max_keypoints must be >= 1")
@@ -144,9 +148,16 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
             baked = lm["descriptors"].astype(np.float32)
         elif cfg.baked_from == "field":
             baked = field.predict(xyz.astype(np.float32))
-        else:
+        elif cfg.baked_from == "alpha":
             model, feats = load_alpha_features(ws)
             baked = feats.at(model, xyz)
+        else:
+            model, feats = load_alpha_features(ws)
+            view = ws.load_arrays("keypoints")["keyframe"][lm["point_index"]]
+            cam = Camera(
+                *(float(v) for v in kf["intrinsics"]), *(int(v) for v in kf["size"])
+            )
+            baked = feats.rendered_at(model, xyz, view, kf["T_wc"], cam)
     if cfg.descriptors in ("decoder", "both"):
         decoder = DecoderGraph(export_decoder(field), field.descriptor_dim)
     return MapContents(

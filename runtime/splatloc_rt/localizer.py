@@ -58,8 +58,11 @@ class LocalizerOptions:
     guided_radius_px: float = 6.0
     """After a first pose, every keypoint is re-matched among the landmarks that
     project within this radius, and the pose re-estimated (0 disables)."""
-    guided_min_inliers: int = 12
-    """Inliers of the first pose needed to try guided re-matching."""
+    guided_min_inliers: int = 30
+    """Inliers of the first pose needed to try guided re-matching. Keep it at
+    ``min_inliers``: re-matching around a weak wrong pose finds matches consistent
+    with it and gets it accepted (on the room's 150 test frames, 12 instead of 30
+    accepted 9 poses more than 5 cm off instead of 2, at the same recall)."""
     min_inliers: int = 30
     """Fewest PnP inliers to accept a pose."""
     min_inlier_ratio: float = 0.1

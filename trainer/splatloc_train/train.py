@@ -498,6 +498,7 @@ def load_alpha_features(ws: Workspace) -> tuple[Any, Any]:
         basis=a["basis"],
         explained_variance=rec["explained_variance"],
         render_cosine=rec["render_cosine"],
+        downscale=rec["config"]["alpha_features"]["downscale"],
     )
     return read_gaussians_ply(ws.path("gaussians.ply")), feats
 

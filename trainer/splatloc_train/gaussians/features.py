@@ -6,13 +6,14 @@ colour, and a fixed linear decoder maps latents back to descriptors. The decoder
 the PCA of the keyframes' ALIKED descriptor maps: a linear autoencoder in place of
 LangSplat's small MLP one, trained first and frozen as LangSplat does. The latents
 are fitted so that the *renders* match the encoded descriptor maps (L1, Adam, as
-LangSplat). A 3D landmark's descriptor is then the decoded latent of its key
-Gaussian.
+LangSplat). A 3D landmark's descriptor is then either the decoded latent of its key
+Gaussian (:meth:`AlphaFeatures.at`) or the decoded *rendered* latent at its pixel in
+the keyframe that spawned it (:meth:`AlphaFeatures.rendered_at`).
 
-That last step is what SplatLoc argues against: alpha blending constrains sums of
-latents along rays, not each Gaussian's own latent, so a per-Gaussian feature is a
-biased estimate of the descriptor at its centre. The benchmarks measure the cost
-(``--baked-from alpha``).
+The first is what SplatLoc argues against: alpha blending constrains sums of latents
+along rays, not each Gaussian's own latent, so a per-Gaussian feature is a biased
+estimate of the descriptor at its centre. The benchmarks measure both
+(``--baked-from alpha`` / ``alpha-rendered``).
 """
 
 from __future__ import annotations
@@ -77,6 +78,8 @@ class AlphaFeatures:
     render_cosine: float = float("nan")
     """Mean cosine between decoded renders and the target descriptors, over the
     views' pixels after fitting: how well the blend reproduces the maps."""
+    downscale: int = 1
+    """The resolution divisor the latents were fitted at (renders use it too)."""
 
     def decode(self, latent: np.ndarray) -> np.ndarray:
         """Unit descriptors [M, D] of latents [M, dim]."""
@@ -94,6 +97,61 @@ class AlphaFeatures:
                 f"{len(self.latent)}: fit them on this model"
             )
         return self.decode(self.latent[nearest_key_gaussians(model, points)])
+
+    def rendered_at(
+        self,
+        model: GaussianModel,
+        points: np.ndarray,
+        view: np.ndarray,
+        T_wc: np.ndarray,
+        camera: Camera,
+        backend: Backend = "auto",
+    ) -> np.ndarray:
+        """Descriptors [M, D] of points [M, 3] read from rendered latent maps: point
+        i is projected into pose ``T_wc[view[i]]`` (its spawning keyframe) and the
+        blended latent there is sampled bilinearly — how a rendered feature map is
+        queried. ``camera`` is the full-resolution one; points outside their view
+        fall back to :meth:`at`."""
+        from splatloc_rt.geometry import invert_pose, transform_points
+
+        from .train import downscaled_camera
+
+        pts = np.asarray(points, np.float64)
+        view = np.asarray(view, np.int64)
+        if view.shape != (len(pts),) or (
+            len(view) and not 0 <= view.min() <= view.max() < len(T_wc)
+        ):
+            raise ValueError(f"view must be [{len(pts)}] indices into T_wc")
+        cam = downscaled_camera(camera, self.downscale)
+        out = self.at(model, pts)
+        means, quats, scales, opacities, _ = (t.detach() for t in model.render_inputs())
+        latent = torch.from_numpy(self.latent)
+        for k in np.unique(view):
+            sel = np.flatnonzero(view == k)
+            cw = invert_pose(np.asarray(T_wc[k], np.float64))
+            uv, z = cam.project(transform_points(cw, pts[sel]))
+            inside = (
+                (z > 0)
+                & (uv[:, 0] >= 0)
+                & (uv[:, 1] >= 0)
+                & (uv[:, 0] <= cam.width - 1)
+                & (uv[:, 1] <= cam.height - 1)
+            )
+            if not inside.any():
+                continue
+            with torch.no_grad():
+                img, _, _, _ = rasterize(
+                    means,
+                    quats,
+                    scales,
+                    opacities,
+                    latent,
+                    cw.astype(np.float32),
+                    cam,
+                    backend,
+                )
+            out[sel[inside]] = self.decode(_bilinear(img.numpy(), uv[inside]))
+        return out
 
 
 def pca_decoder(
@@ -189,6 +247,7 @@ def fit_alpha_features(
         basis=basis,
         explained_variance=kept,
         history=tuple(history),
+        downscale=cfg.downscale,
     )
     with torch.no_grad():
         cos = [
@@ -200,6 +259,19 @@ def fit_alpha_features(
         f"vs maps cosine {np.mean(cos):.3f}"
     )
     return dataclasses.replace(feats, render_cosine=float(np.mean(cos)))
+
+
+def _bilinear(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Rows of ``img`` [H, W, C] sampled at pixel positions ``uv`` [M, 2] inside it
+    (integer pixel centres)."""
+    h, w = img.shape[:2]
+    x0 = np.clip(np.floor(uv[:, 0]).astype(np.int64), 0, w - 2)
+    y0 = np.clip(np.floor(uv[:, 1]).astype(np.int64), 0, h - 2)
+    fx = (uv[:, 0] - x0)[:, None]
+    fy = (uv[:, 1] - y0)[:, None]
+    top = img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx
+    bottom = img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx
+    return top * (1 - fy) + bottom * fy
 
 
 def _mean_cosine(a: np.ndarray, b: np.ndarray) -> float:
