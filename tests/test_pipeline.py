@@ -1,5 +1,6 @@
 """Train -> workspace -> export -> map, end to end on the tiny generated scene."""
 
+import dataclasses
 import subprocess
 import sys
 
@@ -175,3 +176,35 @@ def test_train_config_names_bad_combinations(tmp_path, capsys):
         train_main([str(tmp_path), str(tmp_path / "ws"), "--landmark-score", "learned"])
     assert "--gaussians fast" in capsys.readouterr().err
     assert not (tmp_path / "ws").exists()
+
+
+def test_gaussian_stages_feed_learned_scores_and_alpha_maps(
+    e2e_scene, e2e_workspace, tmp_path
+):
+    """Fork the e2e workspace, run the Gaussian stages at smoke size, select by
+    learned score, and export both alpha-blended descriptor kinds."""
+    from splatloc_export.export import ExportConfig, export_map
+    from splatloc_train.gaussians.features import AlphaFeatureConfig
+
+    ws_path = tmp_path / "ws_g"
+    Workspace.open(e2e_workspace[0]).fork(ws_path, ("observe", "field"))
+    cfg = dataclasses.replace(
+        e2e_train_config(),
+        gaussians="smoke",
+        landmark_score="learned",
+        alpha_features=AlphaFeatureConfig(iterations=20),
+    )
+    st = train(e2e_scene, ws_path, cfg, progress=False, log=lambda m: None)["stages"]
+    assert st["gaussians"]["gaussians"] > 0 and "test_psnr_observed" in st["gaussians"]
+    assert 0 < st["gaussian_features"]["explained_variance"] <= 1
+    ws = Workspace.open(ws_path)
+    base = Workspace.open(e2e_workspace[0]).load_arrays("landmarks")
+    lm = ws.load_arrays("landmarks")
+    assert not np.array_equal(lm["point_index"], base["point_index"])  # other Sig
+    for kind in ("alpha", "alpha-rendered"):
+        out = tmp_path / f"{kind}.slmap"
+        export_map(ws_path, out, ExportConfig(baked_from=kind))
+        with MapFile.open(out) as m:
+            d = m.descriptors.decode()
+        assert d.shape == lm["descriptors"].shape
+        np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=2e-3)

@@ -359,9 +359,21 @@ def load_field(ws: Workspace) -> DescriptorField:
     return net.eval()
 
 
+def _dense_keyframes(run: _Run, what: str):
+    """Each keyframe with its dense ALIKED descriptor and score maps, recomputed
+    (the observe stage does not keep 60 full-size maps)."""
+    kf = run.ws.load_arrays("observations")["keyframe_index"]
+    extractor = AlikedExtractor.pretrained(run.config.extractor)
+    for i in run.bar(kf, desc=what, unit="kf"):
+        f = run.train[int(i)]
+        with torch.inference_mode():
+            desc, score = extractor.dense(torch.from_numpy(f.rgb))
+        yield f, desc, score
+
+
 def _gaussians(run: _Run) -> dict[str, Any]:
-    """Train the Gaussians on the keyframes (score maps recomputed: the observe stage
-    does not keep 60 full-size maps), save them, and render held-out test views."""
+    """Train the Gaussians on the keyframes, save them, and render held-out test
+    views."""
     from .gaussians.train import (
         PRESETS as GAUSSIAN_PRESETS,
     )
@@ -375,14 +387,10 @@ def _gaussians(run: _Run) -> dict[str, Any]:
     cfg = run.config
     if cfg.gaussians is None:
         return {"files": [], "skipped": True}
-    kf = run.ws.load_arrays("observations")["keyframe_index"]
-    extractor = AlikedExtractor.pretrained(cfg.extractor)
-    frames = []
-    with torch.inference_mode():
-        for i in run.bar(kf, desc="score maps", unit="kf"):
-            f = run.train[int(i)]
-            _, score = extractor.dense(torch.from_numpy(f.rgb))
-            frames.append((f.rgb, f.depth, f.T_wc, score[0, 0].numpy()))
+    frames = [
+        (f.rgb, f.depth, f.T_wc, score[0, 0].numpy())
+        for f, _, score in _dense_keyframes(run, "score maps")
+    ]
     res = train_gaussians(
         frames,
         run.train.camera,
@@ -444,16 +452,11 @@ def _gaussian_features(run: _Run) -> dict[str, Any]:
     if cfg.gaussians is None:
         return {"files": [], "skipped": True}
     s = cfg.alpha_features.downscale
-    kf = run.ws.load_arrays("observations")["keyframe_index"]
-    extractor = AlikedExtractor.pretrained(cfg.extractor)
     views = []
-    with torch.inference_mode():
-        for i in run.bar(kf, desc="descriptor maps", unit="kf"):
-            f = run.train[int(i)]
-            desc, _ = extractor.dense(torch.from_numpy(f.rgb))
-            d = pixel_blocks(desc[0].permute(1, 2, 0).numpy(), s).mean(2)
-            d /= np.maximum(np.linalg.norm(d, axis=2, keepdims=True), 1e-12)
-            views.append((d, f.T_wc))
+    for f, desc, _ in _dense_keyframes(run, "descriptor maps"):
+        d = pixel_blocks(desc[0].permute(1, 2, 0).numpy(), s).mean(2)
+        d /= np.maximum(np.linalg.norm(d, axis=2, keepdims=True), 1e-12)
+        views.append((d, f.T_wc))
     model = read_gaussians_ply(run.ws.path("gaussians.ply"))
     res = fit_alpha_features(
         model,

@@ -159,6 +159,10 @@ PRESETS: dict[str, GaussianTrainConfig] = {
     "default": GaussianTrainConfig(),
     # the paper's ablation: key-Gaussian regularization off
     "fast-noreg": GaussianTrainConfig(refine_iterations=1000, reg_weight=0.0),
+    # a pipeline check in seconds (tests); not a usable map
+    "smoke": GaussianTrainConfig(
+        iterations_per_keyframe=1, refine_iterations=10, downscale=4
+    ),
 }
 """Named configs. ``fast`` on the generated ``room`` (60 keyframes of 640x480,
 trained at 320x240; 2 cores shared with other jobs, load ~5): 1600 steps in 1290 s
