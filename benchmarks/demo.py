@@ -383,7 +383,7 @@ def gaussian_summary(
             save_small(
                 out / "report" / "gaussians_render.png",
                 cv2.imread(str(ws.path("renders.png"))),
-                max_width=1200,
+                max_width=960,
             )
     return rows
 

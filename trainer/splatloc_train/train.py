@@ -404,6 +404,7 @@ def _gaussians(run: _Run) -> dict[str, Any]:
         "files": ["gaussians.ply"],
         "gaussians": int(res.model.means.shape[0]),
         "train_seconds": res.seconds,
+        "phase_seconds": res.phase_seconds,
         "iterations": res.iterations,
     }
     if "test" in run.dataset.splits:

@@ -165,12 +165,13 @@ PRESETS: dict[str, GaussianTrainConfig] = {
     ),
 }
 """Named configs. ``fast`` on the generated ``room`` (60 keyframes of 640x480,
-trained at 320x240; 2 cores shared with other jobs, load ~5): 1600 steps in 1290 s
-wall (1168 s CPU), mapping 430 s, refinement 857 s at ~0.86 s/step with 260-300k
-Gaussians (148k key); the rasterizer's forward (43 %) and backward (50 %) dominate,
-losses take 4 %, Adam 3 %, densification < 0.1 %. Test views: PSNR 24.0 dB, SSIM
-0.645 at 640x480 (26.3 dB, 0.819 at the training resolution). ``default`` adds 2000
-refinement steps (about +29 min at that rate)."""
+trained at 320x240, 2 cores shared with other jobs): 1600 steps in 895 s, ending at
+328k Gaussians (134k key). In the profile of an earlier run (same code, 1290 s on
+a busier machine) rendering (projection + raster forward) took 43 % and backward
+50 %, about half of each the numba kernels and half the torch projection with its
+autograd (benchmarks/results/raster.md); losses 4 %, Adam 3 %. Test views
+(10, 640x480): PSNR 16.8 dB / SSIM 0.614, 20.2 dB over the pixels the map covers.
+``default`` adds 2000 refinement steps (about +20 min)."""
 
 
 @dataclass(frozen=True)
