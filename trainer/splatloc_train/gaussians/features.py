@@ -201,8 +201,13 @@ def fit_alpha_features(
     cfg = config
     rng = np.random.default_rng(cfg.seed)
     flat = [np.asarray(d, np.float32).reshape(-1, np.shape(d)[2]) for d, _ in views]
-    pick = rng.integers(0, sum(len(f) for f in flat), cfg.pca_samples)
-    mean, basis, kept = pca_decoder(np.concatenate(flat)[pick], cfg.dim)
+    offsets = np.cumsum([0] + [len(f) for f in flat])
+    pick = rng.integers(0, offsets[-1], cfg.pca_samples)  # rows of all maps stacked
+    view = np.searchsorted(offsets, pick, side="right") - 1
+    sample = np.empty((len(pick), flat[0].shape[1]), np.float32)
+    for k in np.unique(view):  # gathered per map: no copy of all the maps
+        sample[view == k] = flat[k][pick[view == k] - offsets[k]]
+    mean, basis, kept = pca_decoder(sample, cfg.dim)
     log(f"alpha features: PCA {basis.shape[1]} -> {cfg.dim} keeps {100 * kept:.1f} %")
     targets = [
         torch.from_numpy(
