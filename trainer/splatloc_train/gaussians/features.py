@@ -37,11 +37,11 @@ class AlphaFeatureConfig:
     """How per-Gaussian latents are fitted to the keyframes' descriptor maps."""
 
     dim: int = 16
-    """Latent size. LangSplat compresses 512-d CLIP features to 3; 16 keeps most of
-    ALIKED's 128-d descriptor variance (reported as ``explained_variance``)."""
+    """Latent size. LangSplat compresses 512-d CLIP features to 3; 16 keeps 62 % of
+    ALIKED-n16's descriptor variance on the room (``explained_variance``)."""
     downscale: int = 4
-    """Fit at 1/this resolution (descriptor maps are block means, renormalised):
-    the renders cost ~dim/4 times a colour render, per pixel."""
+    """Fit at 1/this resolution (descriptor maps are block means, renormalised): on
+    the room (160x120, 330k Gaussians) the 600 steps take about 5 minutes."""
     iterations: int = 600
     """Adam steps, one keyframe view each (10 passes over 60 keyframes)."""
     lr: float = 0.01
