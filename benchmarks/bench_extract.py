@@ -28,6 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from benchmarks.report import table
 from splatloc_rt.extract import Extractor
 from splatloc_rt.geometry import invert_pose, transform_points
 
@@ -205,28 +206,30 @@ def markdown(res: dict) -> str:
         "",
         f"## Latency ({res['iters']} round-robin rounds after {res['warmup']} warm-up)",
         "",
-        "| size | method | median ms | p90 ms | min ms | median / SIFT |",
-        "|---|---|---|---|---|---|",
-    ]
-    for size, rows in res["latency"].items():
-        for n, r in rows.items():
-            lines.append(
-                f"| {size} | {n} | {r['median_ms']} | {r['p90_ms']} | {r['min_ms']} "
-                f"| {r['median_vs_sift']} |"
-            )
-    lines += [
+        _table(
+            res["latency"],
+            "method",
+            [
+                ("median ms", "median_ms"),
+                ("p90 ms", "p90_ms"),
+                ("min ms", "min_ms"),
+                ("median / SIFT", "median_vs_sift"),
+            ],
+        ),
         "",
         "## Start-up (ONNX extractors)",
         "",
-        "| size | model | ONNX bytes | export s | session s | first call ms |",
-        "|---|---|---|---|---|---|",
+        _table(
+            res["startup"],
+            "model",
+            [
+                ("ONNX bytes", "onnx_bytes"),
+                ("export s", "export_s"),
+                ("session s", "session_s"),
+                ("first call ms", "first_call_ms"),
+            ],
+        ),
     ]
-    for size, rows in res["startup"].items():
-        for n, r in rows.items():
-            lines.append(
-                f"| {size} | {n} | {r['onnx_bytes']} | {r['export_s']} "
-                f"| {r['session_s']} | {r['first_call_ms']} |"
-            )
     g = res["pairs"]
     lines += [
         "",
@@ -239,18 +242,30 @@ def markdown(res: dict) -> str:
         f"and pose within {PIXEL_THRESHOLD:g} px; precision over matches with depth. "
         "Means per pair.",
         "",
-        "| size | method | keypoints | MNN matches | correct@3px | min correct "
-        "| precision@3px |",
-        "|---|---|---|---|---|---|---|",
+        _table(
+            res["quality"],
+            "method",
+            [
+                ("keypoints", "keypoints"),
+                ("MNN matches", "mnn_matches"),
+                ("correct@3px", "correct_3px"),
+                ("min correct", "correct_3px_min"),
+                ("precision@3px", "precision_3px"),
+            ],
+        ),
     ]
-    for size, rows in res["quality"].items():
-        for n, r in rows.items():
-            lines.append(
-                f"| {size} | {n} | {r['keypoints']} | {r['mnn_matches']} "
-                f"| {r['correct_3px']} | {r['correct_3px_min']} "
-                f"| {r['precision_3px']} |"
-            )
     return "\n".join(lines) + "\n"
+
+
+def _table(by_size: dict, name: str, columns: list[tuple[str, str]]) -> str:
+    """Markdown table of ``{size: {name: row}}`` results, a row per (size, name)."""
+    rows = [
+        {"size": size, name: n, **r}
+        for size, group in by_size.items()
+        for n, r in group.items()
+    ]
+    cols = [("size", "size", ""), (name, name, "")] + [(h, k, "") for h, k in columns]
+    return table(rows, cols)
 
 
 def cpu_name() -> str:

@@ -340,15 +340,12 @@ def make_figures(out: Path, data: Path, main_map: Path, rec: list[dict]) -> list
     return names
 
 
-def gaussian_summary(
-    out: Path, data: Path, spaces: dict[str, Path], variants
-) -> list[dict]:
+def gaussian_summary(out: Path, spaces: dict[str, Path], variants) -> list[dict]:
     """Per trained Gaussian preset: rendering quality on test views, training time,
-    key-Gaussian scales, and the fit of the alpha-blended features; the first
-    preset's render comparison is copied into the report."""
-    from splatloc_train.data import open_dataset
+    key-Gaussian scales, and the fit of the alpha-blended features (all from the
+    workspace's stage records and PLY); the first preset's render comparison is
+    copied into the report."""
     from splatloc_train.gaussians.train import read_gaussians_ply
-    from splatloc_train.train import test_view_metrics
     from splatloc_train.workspace import Workspace
 
     rows, seen = [], set()
@@ -361,17 +358,16 @@ def gaussian_summary(
         f = ws.stage_record("gaussian_features")
         m = read_gaussians_ply(ws.path("gaussians.ply"))
         key_scale = m.log_scales.detach()[m.is_key].exp().max(dim=1).values
-        ev, _ = test_view_metrics(m, open_dataset(data).test)
         rows.append(
             {
                 "preset": v.gaussians,
                 "gaussians": g["gaussians"],
                 "key": int(m.is_key.sum()),
                 "minutes": g["train_seconds"] / 60,
-                "psnr": ev["psnr"],
-                "psnr_observed": ev["psnr_observed"],
-                "observed": 100 * ev["observed_fraction"],
-                "ssim": ev["ssim"],
+                "psnr": g.get("test_psnr"),
+                "psnr_observed": g.get("test_psnr_observed"),
+                "observed": 100 * g.get("test_observed_fraction", float("nan")),
+                "ssim": g.get("test_ssim"),
                 "key_scale_mm": 1000 * float(key_scale.median()),
                 "explained": 100 * f["explained_variance"],
                 "render_cos": f["render_cosine"],
@@ -604,7 +600,7 @@ def main(argv: list[str] | None = None) -> int:
         "train_frames": len(ds.train),
         "test_frames": len(ds.test),
     }
-    gauss = gaussian_summary(out, data, spaces, variants)
+    gauss = gaussian_summary(out, spaces, variants)
     write_index(out, rows, bench, figs, meta, gauss)
     (out / "report" / "results.json").write_text(json.dumps(rows, indent=2))
     r = rows[0]

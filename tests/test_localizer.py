@@ -66,7 +66,7 @@ def test_guided_rematching_only_refines_an_acceptable_pose(e2e_map, e2e_scene):
     with Localizer.from_file(e2e_map) as loc:
         res = loc.localize(f.rgb, f.camera)
     assert res.success and "guided" in res.timings_ms
-    opts = LocalizerOptions(guided_min_inliers=res.num_inliers + 10_000)
+    opts = LocalizerOptions(min_inliers=res.num_inliers + 10_000)
     with Localizer.from_file(e2e_map, opts) as loc:
         plain = loc.localize(f.rgb, f.camera)
     assert "guided" not in plain.timings_ms and plain.num_inliers <= res.num_inliers

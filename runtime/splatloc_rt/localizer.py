@@ -56,15 +56,14 @@ class LocalizerOptions:
     pnp_backend: str = "usac_magsac"
     """"usac_magsac" or "ransac_p3p" (see :mod:`splatloc_rt.pnp`)."""
     guided_radius_px: float = 6.0
-    """After a first pose, every keypoint is re-matched among the landmarks that
-    project within this radius, and the pose re-estimated (0 disables)."""
-    guided_min_inliers: int = 30
-    """Inliers of the first pose needed to try guided re-matching. Keep it at
-    ``min_inliers``: re-matching around a weak wrong pose finds matches consistent
-    with it and gets it accepted (on the room's 150 test frames, 12 instead of 30
-    accepted 9 poses more than 5 cm off instead of 2, at the same recall)."""
+    """After a first pose with ``min_inliers`` inliers, every keypoint is re-matched
+    among the landmarks that project within this radius, and the pose re-estimated
+    (0 disables). A weaker first pose is not refined: re-matching around a wrong one
+    finds matches consistent with it and gets it accepted (on the room's 150 test
+    frames, refining from 12 inliers accepted 9 poses more than 5 cm off instead of
+    2, at the same recall)."""
     min_inliers: int = 30
-    """Fewest PnP inliers to accept a pose."""
+    """Fewest PnP inliers to accept a pose (and to refine it by guided matching)."""
     min_inlier_ratio: float = 0.1
     """Fewest inliers per match to accept a pose (plain nearest-neighbour matching
     keeps many matches, so right poses on the room scene have 0.12-0.6)."""
@@ -421,11 +420,7 @@ class Localizer:
                 cam,
                 self._pnp,
             )
-        if (
-            o.guided_radius_px > 0
-            and pnp.success
-            and pnp.num_inliers >= o.guided_min_inliers
-        ):
+        if o.guided_radius_px > 0 and pnp.success and pnp.num_inliers >= o.min_inliers:
             with timer.stage("guided"):
                 pnp, qi, li = self._guided(pnp, qi, li, kp, desc, lm_desc, ids, cam)
             common["num_matches"] = len(qi)

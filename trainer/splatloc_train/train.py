@@ -408,7 +408,7 @@ def _gaussians(run: _Run) -> dict[str, Any]:
         "iterations": res.iterations,
     }
     if "test" in run.dataset.splits:
-        ev, views = test_view_metrics(res.model, run.dataset.test)
+        ev, views = _test_view_metrics(res.model, run.dataset.test)
         rec.update(
             test_psnr=ev["psnr"],
             test_ssim=ev["ssim"],
@@ -430,7 +430,7 @@ def _gaussians(run: _Run) -> dict[str, Any]:
     return rec
 
 
-def test_view_metrics(
+def _test_view_metrics(
     model: Any, test: Sequence, frames: int = 10
 ) -> tuple[dict, list]:
     """Rendering metrics of ``model`` on ``frames`` evenly spread valid test frames

@@ -27,9 +27,11 @@ import torch
 from tqdm import tqdm
 
 from splatloc_rt.camera import Camera
+from splatloc_rt.geometry import invert_pose, transform_points
 
 from .model import GaussianModel
 from .raster import Backend, rasterize
+from .train import downscaled_camera, nearest_key_gaussians
 
 
 @dataclass(frozen=True)
@@ -89,8 +91,6 @@ class AlphaFeatures:
     def at(self, model: GaussianModel, points: np.ndarray) -> np.ndarray:
         """Descriptors [M, D] of points [M, 3]: the decoded latent of the nearest key
         Gaussian, as a landmark map of this kind would store them."""
-        from .train import nearest_key_gaussians
-
         if len(model) != len(self.latent):
             raise ValueError(
                 f"the model has {len(model)} Gaussians but the features "
@@ -112,10 +112,6 @@ class AlphaFeatures:
         blended latent there is sampled bilinearly — how a rendered feature map is
         queried. ``camera`` is the full-resolution one; points outside their view
         fall back to :meth:`at`."""
-        from splatloc_rt.geometry import invert_pose, transform_points
-
-        from .train import downscaled_camera
-
         pts = np.asarray(points, np.float64)
         view = np.asarray(view, np.int64)
         if view.shape != (len(pts),) or (
@@ -186,8 +182,6 @@ def fit_alpha_features(
     ``views`` are (descriptor map [h, w, D] float, T_wc 4x4) pairs; ``camera`` is
     the camera of those maps (already downscaled by the caller).
     """
-    from splatloc_rt.geometry import invert_pose
-
     if len(model) == 0:
         raise ValueError("the model has no Gaussians: train it first")
     if len(views) == 0:
