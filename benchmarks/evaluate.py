@@ -22,7 +22,19 @@ from splatloc_rt.memory import peak_resident_bytes
 from splatloc_train.data import Sequence, open_dataset
 from splatloc_train.workspace import write_json
 
-from .metrics import format_summary, summarize
+from .metrics import format_summary, summarize, view_bins
+from .report import table
+
+VIEW_COLUMNS = [
+    ("bin", "bin", ""),
+    ("frames", "frames", ""),
+    ("closer", "closer", ""),
+    ("farther", "farther", ""),
+    ("correct", "correct", ""),
+    ("wrong", "wrong", ""),
+    ("5cm/5° %", "recall_pct", ".1f"),
+]
+"""Columns of the viewpoint-bin table (``frames``: feasible frames of the bin)."""
 
 
 def evaluate_sequence(
@@ -89,6 +101,43 @@ def evaluate_sequence(
     return records, summary
 
 
+def score_viewpoints(
+    records: list[dict], summary: dict, root: Path | str, split: str
+) -> list[dict] | None:
+    """Recall per viewpoint bin when the data's meta.json records each test frame's
+    viewpoint change (``splatloc-synth`` does): adds ``scale_log2``, ``angle_deg``
+    and ``resolved`` to every record and the rows of
+    :func:`~.metrics.view_bins` to ``summary["view_bins"]``. None otherwise."""
+    path = Path(root) / "meta.json"
+    if split != "test" or not path.is_file():
+        return None
+    meta = json.loads(path.read_text())
+    keys = ("scale_log2", "angle_deg", "resolved")
+    if not all(len(meta.get(f"test_{k}", ())) == len(records) for k in keys):
+        return None
+    vals = {
+        k: np.array([np.nan if v is None else v for v in meta[f"test_{k}"]], float)
+        for k in keys
+    }
+    for i, rec in enumerate(records):
+        rec.update({k: float(v[i]) for k, v in vals.items()})
+    rows = view_bins(
+        np.array([r["t_err_m"] for r in records]),
+        np.array([r["r_err_deg"] for r in records]),
+        vals["scale_log2"],
+        vals["angle_deg"],
+        vals["resolved"],
+    )
+    summary["view_bins"] = rows
+    return rows
+
+
+def format_view_bins(rows: list[dict]) -> str:
+    """The viewpoint-bin rows as one Markdown table."""
+    shown = [{**r, "recall_pct": 100 * r["recall"]} for r in rows]
+    return table(shown, VIEW_COLUMNS)
+
+
 def write_results(out: Path, records: list[dict], summary: dict) -> None:
     out.mkdir(parents=True, exist_ok=True)
     poses = "".join(r["pose"] + "\n" for r in records if "pose" in r)
@@ -136,8 +185,15 @@ def main(argv: list[str] | None = None) -> int:
     summary["wall_s"] = time.perf_counter() - t0
     summary["peak_rss_mb"] = peak_resident_bytes() / 2**20
     summary["map_bytes"] = Path(a.map).stat().st_size
+    bins = score_viewpoints(records, summary, a.data, a.split)
     write_results(a.out, records, summary)
     print(f"splatloc-eval: {format_summary(summary)}")
+    if bins:
+        print(
+            "recall per viewpoint bin (feasible frames; 'wrong': accepted, off by "
+            "more than 5 cm / 5 deg):"
+        )
+        print(format_view_bins(bins))
     print(
         f"  median latency {summary.get('median_ms_total', float('nan')):.0f} ms; "
         f"results in {a.out}/"

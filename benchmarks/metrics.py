@@ -3,6 +3,8 @@ error; it is never dropped from a median or a recall."""
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 
 THRESHOLDS: tuple[tuple[float, float], ...] = (
@@ -54,3 +56,75 @@ def format_summary(s: dict[str, float]) -> str:
         f"recall {', '.join(parts)}; "
         f"localized {100 * s['localized']:.1f}% of {int(s['queries'])}"
     )
+
+
+VIEW_BIN_THRESHOLD: tuple[float, float] = (0.05, 5.0)
+"""Recall threshold of the viewpoint bins (5cm/5deg) and of a wrong pose."""
+
+
+def view_bins(
+    t_err_m: np.ndarray,
+    r_err_deg: np.ndarray,
+    scale_log2: np.ndarray,
+    angle_deg: np.ndarray,
+    resolved: np.ndarray,
+) -> list[dict]:
+    """Recall at 5cm/5deg per viewpoint bin (scale ratio, then viewing angle), over
+    the feasible frames of each bin; infeasible frames (no training view resolves
+    ``FEASIBLE_FRACTION`` of their pixels within 2x) get a row of their own, where
+    only wrong poses count.
+
+    Each row: ``axis`` ("scale", "angle" or "infeasible"), ``bin`` label, ``frames``
+    (feasible), ``correct``, ``wrong`` (accepted but off by more than the
+    threshold), ``recall`` (correct / frames; NaN for an empty bin) and
+    ``closer``/``farther`` frame counts for the scale rows.
+    """
+    from splatloc_train.synth.coverage import FEASIBLE_FRACTION
+    from splatloc_train.synth.viewpoint import ANGLE_BINS, SCALE_BINS
+
+    t, r = np.asarray(t_err_m, np.float64), np.asarray(r_err_deg, np.float64)
+    s = np.asarray(scale_log2, np.float64)
+    a = np.asarray(angle_deg, np.float64)
+    res = np.asarray(resolved, np.float64)
+    if not t.shape == r.shape == s.shape == a.shape == res.shape or t.ndim != 1:
+        raise ValueError(
+            "view_bins needs five (N,) arrays, got "
+            f"{[x.shape for x in (t, r, s, a, res)]}"
+        )
+    tm, rd = VIEW_BIN_THRESHOLD
+    correct = (t <= tm) & (r <= rd)
+    wrong = np.isfinite(t) & ~correct
+    feasible = (res >= FEASIBLE_FRACTION) & np.isfinite(s) & np.isfinite(a)
+    ratio = np.exp2(np.abs(np.where(np.isfinite(s), s, 0.0)))
+
+    def row(axis: str, label: str, m: np.ndarray, **extra) -> dict:
+        n = int(m.sum())
+        return {
+            "axis": axis,
+            "bin": label,
+            "frames": n,
+            "correct": int((correct & m).sum()),
+            "wrong": int((wrong & m).sum()),
+            "recall": float((correct & m).sum() / n) if n else float("nan"),
+            **extra,
+        }
+
+    rows = []
+    for axis, value, edges, unit in (
+        ("scale", ratio, SCALE_BINS, "x"),
+        ("angle", a, ANGLE_BINS, "°"),
+    ):
+        for lo, hi in pairwise((*edges, np.inf)):
+            m = feasible & (value >= lo) & (value < hi)
+            if not np.isfinite(hi) and not m.any():
+                continue
+            label = f"{lo:g}-{hi:g}{unit}" if np.isfinite(hi) else f">{lo:g}{unit}"
+            extra = {}
+            if axis == "scale":
+                extra = {
+                    "closer": int((m & (s > 0)).sum()),
+                    "farther": int((m & (s < 0)).sum()),
+                }
+            rows.append(row(axis, label, m, **extra))
+    rows.append(row("infeasible", "infeasible", ~feasible))
+    return rows

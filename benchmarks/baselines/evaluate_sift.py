@@ -16,7 +16,12 @@ from pathlib import Path
 from splatloc_rt.memory import peak_resident_bytes
 from splatloc_train.data import open_dataset
 
-from ..evaluate import evaluate_sequence, write_results
+from ..evaluate import (
+    evaluate_sequence,
+    format_view_bins,
+    score_viewpoints,
+    write_results,
+)
 from ..metrics import format_summary
 from .classical_sift import SiftLocalizer, SiftMap
 
@@ -26,16 +31,27 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("data", type=Path)
     p.add_argument("--out", type=Path, default=Path("eval_sift"))
     p.add_argument("--split", default="test")
+    p.add_argument(
+        "--train-data",
+        type=Path,
+        default=None,
+        help="dataset whose training split builds the SIFT map (default: DATA; a "
+        "test-only scene of splatloc-synth --test-only needs its full scene here)",
+    )
     a = p.parse_args(argv)
     ds = open_dataset(a.data)
-    sift_map = SiftMap.build(ds.train, progress=False)
+    train = open_dataset(a.train_data).train if a.train_data else ds.train
+    sift_map = SiftMap.build(train, progress=False)
     t0 = time.perf_counter()
     records, summary = evaluate_sequence(SiftLocalizer(sift_map), ds[a.split])
     summary["wall_s"] = time.perf_counter() - t0
     summary["peak_rss_mb"] = peak_resident_bytes() / 2**20
     summary["map_bytes"] = sift_map.size_bytes
+    bins = score_viewpoints(records, summary, a.data, a.split)
     write_results(a.out, records, summary)
     print(f"classical SIFT: {format_summary(summary)}")
+    if bins:
+        print(format_view_bins(bins))
     return 0
 
 

@@ -60,7 +60,16 @@ def parser() -> argparse.ArgumentParser:
         default=None,
         help="how close the test path stays to the training path: high (within "
         "0.5 m, same view directions), replica (independent path through the same "
-        "space), low (away from it, other heights, dimmer light); default: preset's",
+        "space), low (away from it, other heights, dimmer light), viewpoint (not a "
+        "path: views up to 4x closer or farther and 45 deg off the training views, "
+        "spread over the evaluation bins); default: preset's",
+    )
+    p.add_argument(
+        "--test-only",
+        action="store_true",
+        help="write only the test split (Sequence_2); the training frames of a "
+        "preset and seed are the same for every --overlap, so a map made from the "
+        "full scene evaluates on it",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -78,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
             depth_noise=args.depth_noise,
             size=args.size,
             overlap=args.overlap,
+            test_only=args.test_only,
             progress=not args.quiet,
         )
     except (ValueError, FileExistsError, RuntimeError) as e:

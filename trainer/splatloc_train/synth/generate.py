@@ -16,7 +16,7 @@ import numpy as np
 from splatloc_rt.camera import Camera
 from splatloc_train.data import Sequence, write_replica
 
-from .coverage import coverage
+from .coverage import ViewChangeMeter
 from .layout import Scene, build_scene
 from .presets import Preset, get_preset
 from .raycast import Lights, cast, projector_shadow
@@ -24,6 +24,7 @@ from .sensor import DEPTH_NOISE, develop, exposure_walk, kinect_depth, vignette
 from .sensor import white_balance as draw_white_balance
 from .textures import attributions, load_atlas
 from .trajectory import OVERLAPS, make_trajectory, motion_stats
+from .viewpoint import viewpoint_poses
 
 GENERATOR_VERSION = "splatloc-synth 1"
 """Recorded in meta.json; bump when the same seed would give different data."""
@@ -90,7 +91,10 @@ def build(
     """Draw the scene and both trajectories; frames are rendered later, on access.
 
     ``size`` (width, height) scales the Replica intrinsics consistently; ``overlap``
-    overrides the preset's train/test overlap ("high", "replica", "low").
+    overrides the preset's train/test overlap ("high", "replica", "low", or
+    "viewpoint": test views up to 4x closer/farther and 45 degrees off the training
+    views, :mod:`.viewpoint`). meta.json records every test frame's coverage and
+    viewpoint change (:class:`~.coverage.ViewChange`).
     """
     preset = get_preset(preset)
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
@@ -115,9 +119,14 @@ def build(
         L = scene.lights
         scale = np.float32(preset.low_overlap_light)
         test_lights = Lights(L.position, L.rgb * scale, L.room, L.ambient * scale)
-    test_T = make_trajectory(
-        scene.plan, test_cfg, _rng(seed, _TEST), overlap=overlap, train=train_T
-    )
+    if overlap == "viewpoint":
+        test_T = viewpoint_poses(
+            scene, camera, train_T, test_cfg.frames, _rng(seed, _TEST)
+        )
+    else:
+        test_T = make_trajectory(
+            scene.plan, test_cfg, _rng(seed, _TEST), overlap=overlap, train=train_T
+        )
     splits = {}
     for seq, (split, T, lights) in enumerate(
         [("train", train_T, scene.lights), ("test", test_T, test_lights)]
@@ -141,9 +150,9 @@ def build(
         "textures": attributions(),
     }
     if with_coverage:
-        cov = coverage(scene.quads, camera, train_T, test_T)
-        meta["test_coverage_median"] = round(float(np.median(cov)), 4)
-        meta["test_coverage"] = [round(float(c), 4) for c in cov]
+        vc = ViewChangeMeter(scene.quads, camera, train_T).measure_all(test_T)
+        meta["test_coverage_median"] = round(float(np.median(vc.coverage)), 4)
+        meta.update(vc.to_meta())
     return SynthScene(preset, int(seed), scene, splits, meta)
 
 
@@ -155,22 +164,28 @@ def generate(
     depth_noise: str = "none",
     size: tuple[int, int] | None = None,
     overlap: str | None = None,
+    test_only: bool = False,
     progress: bool = False,
 ) -> dict:
     """Build a scene and write it to ``out`` in the Semantic-NeRF Replica layout plus
-    meta.json. Returns a summary: path, frames, size, seconds per frame."""
+    meta.json. Returns a summary: path, frames, size, seconds per frame.
+
+    ``test_only`` writes the test split alone: the training frames of a preset and
+    seed do not depend on ``overlap``, so a map of the full scene evaluates on it.
+    """
     t0 = time.perf_counter()
     synth = build(preset, seed, depth_noise=depth_noise, size=size, overlap=overlap)
     t1 = time.perf_counter()
-    path = write_replica(out, synth.splits, meta=synth.meta, progress=progress)
+    splits = {"test": synth.splits["test"]} if test_only else synth.splits
+    path = write_replica(out, splits, meta=synth.meta, progress=progress)
     t2 = time.perf_counter()
-    n = sum(len(s) for s in synth.splits.values())
+    n = sum(len(s) for s in splits.values())
     cam = synth.splits["train"].camera
     return {
         "path": str(path),
         "preset": synth.preset.name,
         "seed": synth.seed,
-        "frames": {k: len(v) for k, v in synth.splits.items()},
+        "frames": {k: len(v) for k, v in splits.items()},
         "size": (cam.width, cam.height),
         "setup_s": round(t1 - t0, 3),
         "seconds_per_frame": round((t2 - t1) / n, 4),

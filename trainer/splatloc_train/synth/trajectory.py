@@ -21,8 +21,9 @@ from splatloc_rt.geometry import look_at, rotation_angle_deg
 
 from .layout import FloorPlan
 
-OVERLAPS = ("high", "replica", "low")
-"""Train/test overlap modes, from easiest to hardest to localize."""
+OVERLAPS = ("high", "replica", "low", "viewpoint")
+"""Train/test overlap modes, from easiest to hardest to localize; "viewpoint" test
+frames are not a path (:mod:`.viewpoint` draws them)."""
 
 _UP = np.array([0.0, 0.0, 1.0])
 
@@ -349,6 +350,11 @@ def make_trajectory(
     """
     if overlap not in OVERLAPS:
         raise ValueError(f"overlap must be one of {OVERLAPS}, got {overlap!r}")
+    if overlap == "viewpoint":
+        raise ValueError(
+            "overlap='viewpoint' test frames are not a path: draw them with "
+            "splatloc_train.synth.viewpoint.viewpoint_poses"
+        )
     if overlap != "replica" and train is None:
         raise ValueError(f"overlap={overlap!r} needs the training poses (train=...)")
     if cfg.frames < 2:
