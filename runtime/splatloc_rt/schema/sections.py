@@ -27,6 +27,17 @@ FRAME_NOTE = (
 QUANT_LEVELS = 65535
 """Largest quantized position value per axis (uint16)."""
 
+MAX_DESCRIPTOR_DIM = 1024
+"""Largest descriptor dimension D (ALIKED's is 128): bounds the decoder's cache."""
+MAX_KEYPOINTS = 16384
+"""Largest keypoint count an extractor graph may return."""
+MAX_INPUT_PIXELS = 4096 * 4096
+"""Largest extractor input (width * height): every frame is resized to it."""
+MAX_COORDINATE = 1e6
+"""Largest absolute world coordinate in metres: positions stay finite and precise
+as the float32 the runtime computes in (a 1000 km scene still has ~6 cm float32
+spacing)."""
+
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 _MAX_SCALE = float(np.finfo(np.float32).max) / 127
 
@@ -105,6 +116,19 @@ def _sha256(value, name: str) -> str:
     return value
 
 
+def _coordinates(xyz: np.ndarray, name: str) -> None:
+    if np.any(np.abs(xyz) > MAX_COORDINATE):
+        raise ValueError(
+            f"{name} reaches {float(np.max(np.abs(xyz))):.3g} m, beyond the "
+            f"{MAX_COORDINATE:g} m any coordinate may have; re-centre the world frame"
+        )
+
+
+def _bounded(value: int, name: str, limit: int) -> None:
+    if value > limit:
+        raise ValueError(f"{name} is {value}, more than the {limit} allowed")
+
+
 def _model(value, name: str) -> bytes | memoryview:
     if not isinstance(value, (bytes, memoryview)) or len(value) == 0:
         raise ValueError(f"{name} must be the non-empty ONNX model as bytes")
@@ -161,6 +185,7 @@ class Scene:
         hi = _floats(self.box_max, "Scene.box_max", (3,), (np.float64,))
         if np.any(hi < lo):
             raise ValueError(f"Scene.box_max {hi} must be >= box_min {lo} per axis")
+        _coordinates(np.r_[lo, hi], "Scene box")
         _set(self, "box_min", lo)
         _set(self, "box_max", hi)
         _text(self.frame_note, "Scene.frame_note", nonempty=False)
@@ -197,6 +222,7 @@ class Landmarks:
             bound = 0.5 * float(np.linalg.norm(step)) * (1 + 1e-9)
         if np.any(step <= 0) or not np.all(np.isfinite(end)):
             raise ValueError(f"Landmarks.step {step} must be > 0 with a finite grid")
+        _coordinates(np.r_[origin, end], "Landmarks grid (origin + 65535 * step)")
         err = float(self.max_error)
         if not 0 <= err <= bound:
             raise ValueError(
@@ -295,7 +321,9 @@ class DecoderGraph:
 
     def __post_init__(self) -> None:
         _model(self.model, "DecoderGraph.model")
-        _uint(self.dim, "DecoderGraph.dim")
+        _bounded(
+            _uint(self.dim, "DecoderGraph.dim"), "DecoderGraph.dim", MAX_DESCRIPTOR_DIM
+        )
         _text(self.input_name, "DecoderGraph.input_name")
         _text(self.output_name, "DecoderGraph.output_name")
         _uint(self.opset, "DecoderGraph.opset")
@@ -346,8 +374,11 @@ class ExtractorGraph:
             raise ValueError(
                 "ExtractorGraph input_width and input_height: both 0 or both > 0"
             )
-        _uint(self.max_keypoints, "ExtractorGraph.max_keypoints")
-        _uint(self.descriptor_dim, "ExtractorGraph.descriptor_dim")
+        _bounded(w * h, "ExtractorGraph input_width * input_height", MAX_INPUT_PIXELS)
+        k = _uint(self.max_keypoints, "ExtractorGraph.max_keypoints")
+        _bounded(k, "ExtractorGraph.max_keypoints", MAX_KEYPOINTS)
+        d = _uint(self.descriptor_dim, "ExtractorGraph.descriptor_dim")
+        _bounded(d, "ExtractorGraph.descriptor_dim", MAX_DESCRIPTOR_DIM)
         if self.pixel_type not in PIXEL_TYPES:
             raise ValueError(f"ExtractorGraph.pixel_type must be one of {PIXEL_TYPES}")
         if self.channel_order not in CHANNEL_ORDERS:
