@@ -7,7 +7,15 @@ identifier, the whole-file and per-section CRC-32s, versions, enum values, every
 length against its count, every index range, finite floats, rigid poses and the
 consistency between sections. Any failure is a :class:`MapFormatError` that names the
 section and the problem. Big arrays are zero-copy, read-only numpy views into the
-(memory-mapped) file; positions and descriptors are dequantized on demand.
+file's bytes; positions and descriptors are dequantized on demand.
+
+The file is read into process memory once, not memory-mapped: a mapped file that is
+truncated while a map is open kills the process with SIGBUS, and one rewritten in
+place would change under the validated views. The copy costs one read of the file:
+on a 7.2 MB map, open-and-validate takes 9-11 ms instead of 6-7 ms mapped, and both
+add 8.8 MB resident (validation touches every mapped page), but the copy is private
+memory the kernel cannot drop under pressure (``benchmarks/bench_mapopen.py``).
+Only regular files are opened, without blocking on a FIFO.
 
 The section types (:mod:`splatloc_rt.schema.sections`, re-exported here) validate
 themselves on construction; the exporter builds maps from the same types. Byte layout
@@ -18,9 +26,9 @@ Imports flatbuffers and numpy only (no torch, onnx or trainer/exporter code).
 
 from __future__ import annotations
 
-import contextlib
 import itertools
-import mmap
+import os
+import stat
 import struct
 from os import PathLike
 
@@ -400,10 +408,9 @@ class MapFile:
     are read-only views into the file: keep the MapFile alive while using them.
     """
 
-    def __init__(self, buffer, _mapping: mmap.mmap | None = None) -> None:
+    def __init__(self, buffer) -> None:
         view = memoryview(buffer)
         self.size = len(view)
-        self._mapping = _mapping
         fields = _parse(view)
         self.schema_version: str = fields["schema_version"]
         self.min_reader_version: str = fields["min_reader_version"]
@@ -420,18 +427,18 @@ class MapFile:
 
     @classmethod
     def open(cls, path: str | PathLike) -> MapFile:
-        """Memory-map and validate the map at ``path`` (raises MapFormatError)."""
-        with open(path, "rb") as f:
-            size = f.seek(0, 2)
-            if size < _MIN_SIZE:
-                f.seek(0)
-                return cls(f.read())  # too small to map; reports the truncation
-            mapping = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-        try:
-            return cls(mapping, mapping)
-        except BaseException:
-            _release(mapping)
-            raise
+        """Read the map at ``path`` into memory and validate it (MapFormatError; a
+        missing or unreadable file raises OSError)."""
+        # O_NONBLOCK: opening a FIFO must not wait for a writer.
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+        with os.fdopen(fd, "rb") as f:
+            mode = os.fstat(fd).st_mode
+            if not stat.S_ISREG(mode):
+                raise MapFormatError(
+                    f"{os.fspath(path)!r} is {_file_kind(mode)}, not a regular file; "
+                    "copy the map to a file and open that"
+                )
+            return cls(f.read())
 
     @classmethod
     def from_bytes(cls, data) -> MapFile:
@@ -444,13 +451,10 @@ class MapFile:
         return cls(view if view.readonly else bytes(view))
 
     def close(self) -> None:
-        """Drop the section views and unmap the file (deferred while the caller still
-        holds views of it)."""
+        """Drop the section views (the bytes go with the last view the caller
+        holds)."""
         for name in SECTIONS:
             setattr(self, name, None)
-        if self._mapping is not None:
-            _release(self._mapping)
-            self._mapping = None
 
     def __enter__(self) -> MapFile:
         return self
@@ -459,6 +463,15 @@ class MapFile:
         self.close()
 
 
-def _release(mapping: mmap.mmap) -> None:
-    with contextlib.suppress(BufferError):  # views exported: goes with the last one
-        mapping.close()
+def _file_kind(mode: int) -> str:
+    """What a non-regular file is, for the error message."""
+    for test, kind in (
+        (stat.S_ISFIFO, "a FIFO (named pipe)"),
+        (stat.S_ISDIR, "a directory"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    ):
+        if test(mode):
+            return kind
+    return "a special file"
