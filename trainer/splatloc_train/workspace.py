@@ -40,8 +40,9 @@ class WorkspaceError(ValueError):
 
 @contextmanager
 def atomic_path(path: Path | str) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success flush it to disk, make it
-    readable like a normal file (mkstemp makes 0600) and rename it over ``path``, so
+    """Yield a temporary path beside ``path``; on success flush it to disk, give it
+    the mode a normal new file gets (0666 less the umask; mkstemp makes 0600) and
+    rename it over ``path``, so
     readers see the old file or the whole new one, never a partial one. The one
     atomic writer of the toolkit (workspace, weights cache, maps, results)."""
     path = Path(path)
@@ -52,11 +53,26 @@ def atomic_path(path: Path | str) -> Iterator[Path]:
         yield Path(tmp)
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def _umask() -> int:
+    """The process umask. Read from /proc where it is there: setting it to read it
+    back would race with other threads creating files."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def write_bytes(path: Path | str, data: bytes) -> Path:
