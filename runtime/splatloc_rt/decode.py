@@ -2,14 +2,20 @@
 descriptor field behind a least-recently-used cache.
 
 The cache matters in video mode, where consecutive frames see mostly the same
-landmarks: each landmark is decoded once and then read from memory.
+landmarks: each landmark is decoded once and then read from memory. The decoder graph
+is validated (:mod:`splatloc_rt.graph_check`) before its session exists, and its
+output is checked on every call. A lock makes each call atomic: the cache's eviction
+and fill are several steps, and two threads interleaving them returned other
+landmarks' rows.
 """
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
-from .mapfile import MapFile
+from .mapfile import MapFile, MapFormatError
 from .memory import resident_bytes
 
 
@@ -44,10 +50,15 @@ class DescriptorSource:
         self._xyz = xyz
         self.session_bytes = 0
         self._session = None
+        self._lock = threading.Lock()
         if self._baked is None:
             import onnxruntime as ort
 
+            from .graph_check import check_decoder
+
             dec = map_file.decoder
+            check_decoder(dec)
+            self._dim = dec.dim
             so = ort.SessionOptions()
             so.intra_op_num_threads = threads
             so.inter_op_num_threads = 1
@@ -78,6 +89,10 @@ class DescriptorSource:
             return self._baked.decode(ids)
         if len(ids) > self._slots:  # more than the cache holds: decode directly
             return self._run(ids)
+        with self._lock:
+            return self._cached(ids)
+
+    def _cached(self, ids: np.ndarray) -> np.ndarray:
         self._tick += 1
         miss = ids[self._slot_of[ids] < 0]
         if len(miss):
@@ -97,4 +112,20 @@ class DescriptorSource:
 
     def _run(self, ids: np.ndarray) -> np.ndarray:
         name_in, name_out = self._io
-        return self._session.run([name_out], {name_in: self._xyz[ids]})[0]
+        try:
+            out = self._session.run([name_out], {name_in: self._xyz[ids]})[0]
+        except Exception as e:  # ORT raises several private exception types
+            raise MapFormatError(f"the decoder graph failed: {e}") from e
+        want = (len(ids), self._dim)
+        if not (
+            isinstance(out, np.ndarray)
+            and out.dtype == np.float32
+            and out.shape == want
+            and np.isfinite(out).all()
+        ):
+            raise MapFormatError(
+                f"the decoder graph broke its contract: returned "
+                f"{getattr(out, 'dtype', type(out).__name__)} "
+                f"{getattr(out, 'shape', '')} for {want} finite float32"
+            )
+        return out

@@ -1,9 +1,13 @@
 """On-device feature extraction: one ONNX graph, image -> keypoints and descriptors.
 
 The graph (written by ``splatloc_export.onnx_extractor``) holds the whole extractor,
-detection, NMS and top-K included, so the device never sees a dense map. Its input
-contract (fixed size, uint8 HxWx3 RGB) is stored in the model's metadata and checked
-here before every run. Never imports torch.
+detection, NMS and top-K included, so the device never sees a dense map. A map's graph
+is opened with :meth:`Extractor.from_section`: validated first
+(:mod:`splatloc_rt.graph_check`), then run under the section's contract (size,
+dtype, colour, names), and its outputs are checked on every frame, so a graph that
+misbehaves raises MapFormatError, never an error from deeper in the pipeline. A graph
+of your own (:meth:`Extractor.from_bytes`) takes its contract from its metadata.
+Never imports torch.
 """
 
 from __future__ import annotations
@@ -13,6 +17,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from .mapfile import MapFormatError
+from .schema.sections import ExtractorGraph
 
 INPUT_NAME = "image"
 """Name of the graph input: uint8 [H, W, 3] RGB."""
@@ -68,27 +75,86 @@ def check_rgb(
     return image
 
 
+@dataclass(frozen=True)
+class Contract:
+    """What the graph takes and returns."""
+
+    width: int
+    height: int
+    dim: int
+    """Descriptor dimension D."""
+    max_keypoints: int | None = None
+    """Most keypoints a frame may return (None: not checked)."""
+    pixel_type: str = "uint8"
+    """"uint8" (0..255) or "float32" (pixel / 255)."""
+    channel_order: str = "rgb"
+    """"rgb", "bgr" or "gray" (HxWx1)."""
+    input_name: str = INPUT_NAME
+    output_names: tuple[str, str, str] = OUTPUT_NAMES
+    """Keypoints, scores, descriptors."""
+
+
 class Extractor:
     """onnxruntime session around one extractor graph.
 
-    Build it with :meth:`from_bytes` or :meth:`from_path`; call it with an image.
+    Build it with :meth:`from_section` (a map's graph), :meth:`from_bytes` or
+    :meth:`from_path`; call it with an image.
     """
 
-    def __init__(self, session, metadata: dict[str, str]) -> None:
-        missing = [k for k in REQUIRED_METADATA if k not in metadata]
-        names = tuple(o.name for o in session.get_outputs())
-        if missing or names != OUTPUT_NAMES:
-            raise ValueError(
-                f"not a SplatLoc extractor graph (missing metadata {missing}, outputs "
-                f"{names}); export one with splatloc_export.onnx_extractor"
+    def __init__(
+        self, session, metadata: dict[str, str], contract: Contract | None = None
+    ) -> None:
+        if contract is None:
+            missing = [k for k in REQUIRED_METADATA if k not in metadata]
+            names = tuple(o.name for o in session.get_outputs())
+            if missing or names != OUTPUT_NAMES:
+                raise ValueError(
+                    f"not a SplatLoc extractor graph (missing metadata {missing}, "
+                    f"outputs {names}); export one with splatloc_export.onnx_extractor"
+                )
+            contract = Contract(
+                int(metadata["width"]),
+                int(metadata["height"]),
+                int(metadata["descriptor_dim"]),
             )
         self.session = session
         self.metadata = dict(metadata)
-        self.model = metadata["model"]
+        self.contract = contract
+        self.model = metadata.get("model", "")
         """Network name, e.g. ``aliked-n16``."""
-        self.width = int(metadata["width"])
-        self.height = int(metadata["height"])
-        self.dim = int(metadata["descriptor_dim"])
+        self.width = contract.width
+        self.height = contract.height
+        self.dim = contract.dim
+
+    @classmethod
+    def from_section(
+        cls, section: ExtractorGraph, threads: int = 2, memory_arena: bool = True
+    ) -> Extractor:
+        """Validate a map's extractor graph, then open it under the section's
+        contract (the frame size is the section's, never the graph metadata's)."""
+        from .graph_check import check_extractor
+
+        check_extractor(section)
+        contract = Contract(
+            section.input_width,
+            section.input_height,
+            section.descriptor_dim,
+            section.max_keypoints,
+            section.pixel_type,
+            section.channel_order,
+            section.input_name,
+            (
+                section.keypoints_output,
+                section.scores_output,
+                section.descriptors_output,
+            ),
+        )
+        return cls.from_bytes(
+            bytes(section.model),
+            threads=threads,
+            memory_arena=memory_arena,
+            contract=contract,
+        )
 
     @classmethod
     def from_bytes(
@@ -97,6 +163,7 @@ class Extractor:
         threads: int = 2,
         providers: tuple[str, ...] = ("CPUExecutionProvider",),
         memory_arena: bool = True,
+        contract: Contract | None = None,
     ) -> Extractor:
         """Session on a serialised graph, with ``threads`` intra-op threads, no
         spinning (idle threads would steal the shared cores) and explicit providers.
@@ -136,7 +203,7 @@ class Extractor:
         except Exception as e:  # ORT raises several private exception types
             raise ValueError(f"onnx_bytes is not a loadable ONNX model: {e}") from e
         meta = session.get_modelmeta().custom_metadata_map
-        return cls(session, meta)
+        return cls(session, meta, contract)
 
     @classmethod
     def from_path(cls, path: str | os.PathLike, **kwargs) -> Extractor:
@@ -144,9 +211,54 @@ class Extractor:
         return cls.from_bytes(Path(path).read_bytes(), **kwargs)
 
     def __call__(self, image: np.ndarray) -> Features:
-        """Features of a uint8 HxWx3 RGB image of the graph's size."""
+        """Features of a uint8 HxWx3 RGB image of the graph's size (MapFormatError
+        when the graph fails or breaks its contract)."""
         check_rgb(image, size=(self.width, self.height))
-        kpts, scores, desc = self.session.run(
-            list(OUTPUT_NAMES), {INPUT_NAME: np.ascontiguousarray(image)}
-        )
-        return Features(kpts, scores, desc)
+        c = self.contract
+        try:
+            outputs = self.session.run(
+                list(c.output_names), {c.input_name: _feed(image, c)}
+            )
+        except Exception as e:  # ORT raises several private exception types
+            raise MapFormatError(
+                f"the extractor graph failed on this frame: {e}"
+            ) from e
+        return Features(*self._checked(outputs))
+
+    def _checked(self, outputs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        c = self.contract
+        kpts, scores, desc = outputs
+        n = len(kpts) if isinstance(kpts, np.ndarray) and kpts.ndim == 2 else -1
+        problem = ""
+        if any(not isinstance(a, np.ndarray) or a.dtype != np.float32 for a in outputs):
+            problem = "outputs must be float32 arrays"
+        elif n < 0 or kpts.shape != (n, 2) or scores.shape != (n,):
+            problem = f"keypoints {kpts.shape} and scores {scores.shape} disagree"
+        elif desc.shape != (n, c.dim):
+            problem = f"descriptors are {desc.shape}, expected ({n}, {c.dim})"
+        elif c.max_keypoints is not None and n > c.max_keypoints:
+            problem = f"{n} keypoints, more than max_keypoints {c.max_keypoints}"
+        elif not all(np.isfinite(a).all() for a in outputs):
+            problem = "outputs hold NaN or Inf"
+        elif n and (
+            kpts.min() < -0.5
+            or kpts[:, 0].max() > c.width - 0.5
+            or kpts[:, 1].max() > c.height - 0.5
+        ):
+            problem = f"keypoints fall outside the {c.width}x{c.height} image"
+        if problem:
+            raise MapFormatError(f"the extractor graph broke its contract: {problem}")
+        return kpts, scores, desc
+
+
+def _feed(image: np.ndarray, c: Contract) -> np.ndarray:
+    """The RGB uint8 frame in the graph's input dtype and colour order."""
+    if c.channel_order == "bgr":
+        image = image[..., ::-1]
+    elif c.channel_order == "gray":
+        import cv2
+
+        image = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)[..., None]
+    if c.pixel_type == "float32":
+        return image.astype(np.float32) / np.float32(255)
+    return np.ascontiguousarray(image)

@@ -111,7 +111,13 @@ def check_extractor(section: ExtractorGraph) -> None:
 
 def check_decoder(section: DecoderGraph) -> None:
     """Validate the decoder graph against its section (MapFormatError)."""
-    b = section.max_batch or None
+    if section.max_batch:
+        _fail(
+            "decoder",
+            f"the section declares a fixed batch of {section.max_batch}; the runtime "
+            "decodes any number of landmarks at once and needs a dynamic batch",
+        )
+    b = None
     want_in = {section.input_name: (_FLOAT, (b, 3))}
     want_out = {section.output_name: (_FLOAT, (b, section.dim))}
     _check_model("decoder", section, want_in, want_out, dynamic_rows=None)

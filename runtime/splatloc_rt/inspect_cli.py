@@ -1,8 +1,11 @@
 """``splatloc-inspect map.slmap``: validate a map and print what it holds.
 
 Prints the versions, a size breakdown per section (bytes and % of the file, with the
-big arrays inside each), the counts, the quantization and the provenance. Exit code 0
-for a valid map, 2 (with the reason on stderr) for a bad or unreadable one.
+big arrays inside each), the counts, the quantization, the provenance and whether the
+embedded ONNX graphs pass :mod:`splatloc_rt.graph_check` (a Localizer refuses the map
+otherwise). Strings from the map are printed with control and format characters
+escaped, so a map cannot send escape sequences to the terminal. Exit code 0 for a
+structurally valid map, 2 (with the reason on stderr) for a bad or unreadable one.
 """
 
 from __future__ import annotations
@@ -13,8 +16,29 @@ import sys
 
 import numpy as np
 
+from .graph_check import check_decoder, check_extractor
 from .mapfile import MapFile, MapFormatError
 from .schema import SECTIONS
+
+
+def _safe(text: str) -> str:
+    """``text`` with every non-printable character (ESC, newlines, bidi overrides)
+    written as a Python escape."""
+    return "".join(
+        c if c.isprintable() else c.encode("unicode_escape").decode("ascii")
+        for c in text
+    )
+
+
+def _graphs(m: MapFile) -> str:
+    """Whether the Localizer would accept the map's graphs."""
+    try:
+        check_extractor(m.extractor)
+        if m.decoder is not None:
+            check_decoder(m.decoder)
+    except MapFormatError as e:
+        return f"REFUSED ({_safe(str(e))})"
+    return "accepted"
 
 
 def _summary(m: MapFile, name: str) -> str:
@@ -40,7 +64,7 @@ def _summary(m: MapFile, name: str) -> str:
     if name == "extractor":
         size = f"{ex.input_width}x{ex.input_height}" if ex.input_width else "any size"
         return (
-            f"{ex.model_name} ONNX, {size} {ex.pixel_type} {ex.channel_order}, "
+            f"{_safe(ex.model_name)} ONNX, {size} {ex.pixel_type} {ex.channel_order}, "
             f"<= {ex.max_keypoints} keypoints, D={ex.descriptor_dim}"
         )
     if name == "keyframes":
@@ -83,7 +107,7 @@ def report(m: MapFile, path: str) -> str:
         return f"  {label:<22}{n:>12,}{100 * n / total:>7.1f}%  {text}".rstrip()
 
     lines = [
-        f"{path}: {total:,} bytes, schema {m.schema_version} "
+        f"{_safe(path)}: {total:,} bytes, schema {m.schema_version} "
         f"(needs reader >= {m.min_reader_version})",
         "",
         f"  {'section':<22}{'bytes':>12}{'%':>8}  contents",
@@ -116,12 +140,14 @@ def report(m: MapFile, path: str) -> str:
     p = m.provenance
     lines += [
         "",
+        f"ONNX graphs: {_graphs(m)}",
+        "",
         "provenance:",
-        f"  toolkit version      {p.toolkit_version}",
-        f"  source workspace     {p.source_workspace_hash}",
-        f"  extractor            {p.extractor_name}",
+        f"  toolkit version      {_safe(p.toolkit_version)}",
+        f"  source workspace     {_safe(p.source_workspace_hash)}",
+        f"  extractor            {_safe(p.extractor_name)}",
         f"  weights sha256       {p.weights_sha256}",
-        f"  created (UTC)        {p.created_utc}",
+        f"  created (UTC)        {_safe(p.created_utc)}",
     ]
     return "\n".join(lines)
 
@@ -137,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         with MapFile.open(args.map) as m:
             print(report(m, args.map))
     except (MapFormatError, OSError) as e:
-        print(f"splatloc-inspect: {args.map}: {e}", file=sys.stderr)
+        print(_safe(f"splatloc-inspect: {args.map}: {e}"), file=sys.stderr)
         return 2
     return 0
 

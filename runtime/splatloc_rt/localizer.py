@@ -5,11 +5,17 @@ over the query's descriptors) -> cull landmarks (the retrieved keyframes' visibi
 lists, or the prior pose in video mode) -> descriptors of the candidates (baked, or the
 ONNX decoder behind a cache) -> mutual-NN + ratio matching -> RANSAC PnP + LM ->
 accept or reject. The result carries per-stage timings and, on failure, the reason.
+
+Errors: ``ValueError`` for bad input (image, camera, timestamp), ``MapFormatError``
+(a ValueError) for a bad map, including an embedded graph that fails or breaks its
+contract at run time, ``RuntimeError`` after ``close()``.
 """
 
 from __future__ import annotations
 
+import math
 import os
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -24,6 +30,7 @@ from .cull import in_frustum, limit, visible_from_keyframes
 from .decode import DescriptorSource
 from .extract import Extractor, Features, check_rgb
 from .geometry import matrix_to_quat_wxyz
+from .graph_check import check_decoder
 from .mapfile import MapFile
 from .match import match_descriptors, match_guided
 from .memory import resident_bytes
@@ -169,9 +176,15 @@ class _Timer:
 
 class Localizer:
     """Localize camera frames against one ``.slmap``. Create with :meth:`from_file`
-    or :meth:`from_bytes`; use as a context manager or call :meth:`close`."""
+    or :meth:`from_bytes`; use as a context manager or call :meth:`close`.
+
+    Thread safety: a Localizer may be shared between threads. Each public call holds
+    its lock, so calls run one at a time (results equal those of the same calls made
+    in sequence; for parallel speed use one Localizer per thread), and ``close()``
+    waits for a running call; calls after it raise RuntimeError."""
 
     def __init__(self, map_file: MapFile, options: LocalizerOptions | None) -> None:
+        self._lock = threading.RLock()
         self._map = map_file
         opt = options or LocalizerOptions()
         b = map_file.budgets
@@ -185,8 +198,10 @@ class Localizer:
         cv2.setNumThreads(self.options.threads)
         rss0 = resident_bytes()
         ex = map_file.extractor
-        self._extractor = Extractor.from_bytes(
-            bytes(ex.model),
+        if map_file.decoder is not None:  # every graph is checked before any session
+            check_decoder(map_file.decoder)
+        self._extractor = Extractor.from_section(
+            ex,
             threads=self.options.threads,
             memory_arena=self.options.memory_arena,
         )
@@ -225,7 +240,7 @@ class Localizer:
         cls, path: str | os.PathLike, options: LocalizerOptions | None = None
     ) -> Localizer:
         """Open and validate a map file (``MapFormatError`` when it is bad)."""
-        if not Path(path).is_file():
+        if not Path(path).exists():
             raise FileNotFoundError(f"map file {path} does not exist")
         return cls(MapFile.open(path), options)
 
@@ -241,31 +256,43 @@ class Localizer:
         self.close()
 
     def close(self) -> None:
-        """Release the sessions and the map; further calls raise RuntimeError."""
-        if not self._closed:
-            self._closed = True
-            self._extractor = None
-            self._descriptors = None
-            self._map.close()
+        """Release the sessions and the map (after a running call); further calls
+        raise RuntimeError."""
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                self._extractor = None
+                self._descriptors = None
+                self._map.close()
 
     @property
     def input_size(self) -> tuple[int, int]:
-        """(width, height) the extractor runs at; other sizes are resized to it."""
-        return self._extractor.width, self._extractor.height
+        """(width, height) the extractor runs at (the map's extractor section);
+        other sizes are resized to it. RuntimeError after ``close()``."""
+        with self._lock:
+            self._check_open()
+            return self._extractor.width, self._extractor.height
 
     # ------------------------------------------------------------------ public
     def localize(self, image: np.ndarray, camera: Camera) -> LocalizeResult:
         """Localize one frame from scratch (retrieval, no prior)."""
-        return self._run(image, camera, prior=None)
+        with self._lock:
+            return self._run(image, camera, prior=None)
 
     def localize_for_video(
         self, image: np.ndarray, camera: Camera, timestamp_ms: float
     ) -> LocalizeResult:
         """Localize a frame of a stream: the last accepted pose, if recent, culls the
         landmarks directly and retrieval is skipped; on failure it falls back to
-        retrieval. Timestamps must increase."""
+        retrieval. Timestamps must be finite and increase."""
+        with self._lock:
+            return self._video(image, camera, timestamp_ms)
+
+    def _video(self, image, camera, timestamp_ms) -> LocalizeResult:
         self._check_open()
         ts = float(timestamp_ms)
+        if not math.isfinite(ts):
+            raise ValueError(f"timestamp_ms must be a finite number, got {ts}")
         if self._last_ts is not None and ts <= self._last_ts:
             raise ValueError(
                 f"timestamp_ms must increase: got {ts} after {self._last_ts}"
@@ -296,6 +323,10 @@ class Localizer:
     def memory_report(self) -> dict[str, int]:
         """Resident bytes per component: map sections, ONNX sessions, caches, and the
         whole process."""
+        with self._lock:
+            return self._memory_report()
+
+    def _memory_report(self) -> dict[str, int]:
         self._check_open()
         rep = {f"map.{k}": int(v) for k, v in self._map.section_sizes.items()}
         rep.update(self._session_bytes)
