@@ -224,6 +224,8 @@ def _dim_ok(got, expected, rows) -> bool:
 
 
 def _check_node(graph: str, node: Node, where: str, constants, bound: int) -> None:
+    for a in node.attributes:  # first: external data and subgraphs in any node
+        _check_attribute(graph, f"{where} attribute {a.name!r}", a, bound)
     if node.domain not in ("", "ai.onnx") or node.overload:
         _fail(graph, f"{where}: domain {node.domain!r} is not allowed")
     if node.op_type not in ALLOWED_OPS:
@@ -233,7 +235,6 @@ def _check_node(graph: str, node: Node, where: str, constants, bound: int) -> No
             "graphs use no control flow or generators)",
         )
     for a in node.attributes:
-        _check_attribute(graph, f"{where} attribute {a.name!r}", a, bound)
         if node.op_type == "Cast" and a.name == "to" and a.i not in _ITEMSIZE:
             _fail(graph, f"{where}: casts to element type {a.i}, not an allowed one")
     for i in _SIZE_INPUTS.get(node.op_type, ()):
