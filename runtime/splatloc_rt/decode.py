@@ -64,9 +64,12 @@ class DescriptorSource:
             so.inter_op_num_threads = 1
             so.add_session_config_entry("session.intra_op.allow_spinning", "0")
             rss = resident_bytes()
-            self._session = ort.InferenceSession(
-                bytes(dec.model), so, providers=["CPUExecutionProvider"]
-            )
+            try:
+                self._session = ort.InferenceSession(
+                    bytes(dec.model), so, providers=["CPUExecutionProvider"]
+                )
+            except Exception as e:  # ORT raises several private exception types
+                raise MapFormatError(f"section 'decoder': not loadable: {e}") from e
             self.session_bytes = max(0, resident_bytes() - rss)
             self._io = (dec.input_name, dec.output_name)
             n = len(self._xyz)

@@ -149,12 +149,15 @@ class Extractor:
                 section.descriptors_output,
             ),
         )
-        return cls.from_bytes(
-            bytes(section.model),
-            threads=threads,
-            memory_arena=memory_arena,
-            contract=contract,
-        )
+        try:
+            return cls.from_bytes(
+                bytes(section.model),
+                threads=threads,
+                memory_arena=memory_arena,
+                contract=contract,
+            )
+        except ValueError as e:  # onnxruntime refused a graph that passed the check
+            raise MapFormatError(f"section 'extractor': {e}") from e
 
     @classmethod
     def from_bytes(
