@@ -30,6 +30,7 @@ from onnx import TensorProto, external_data_helper, helper, numpy_helper
 
 from splatloc_export.pack import pack_map, write_map
 from splatloc_rt.decode import DescriptorSource
+from splatloc_rt.graph_check import check_extractor
 from splatloc_rt.inspect_cli import main as inspect_main
 from splatloc_rt.localizer import Localizer, LocalizerOptions
 from splatloc_rt.mapfile import MapFile, MapFormatError, Scene
@@ -445,6 +446,32 @@ def test_malformed_protobuf_is_refused():
     assert graph[2:3] == b"\x3a"  # after ir_version: field 7 (graph), length-delimited
     twice = graph + graph[2:]  # the graph field (and what follows) once more
     _refused(map_bytes(extractor=twice), "not a valid ONNX model")
+
+
+def test_mutated_graphs_fail_cleanly_or_pass():
+    """Seeded truncations, bit flips and overwrites of a real graph: the reader
+    raises MapFormatError or accepts, never anything else."""
+    section = contents().extractor
+    graph = bytes(section.model)
+    rng = np.random.default_rng(16)
+    outcomes = {"refused": 0, "accepted": 0}
+    for _ in range(1500):
+        buf = bytearray(graph)
+        kind = rng.integers(3)
+        if kind == 0:
+            buf = buf[: int(rng.integers(1, len(buf)))]
+        elif kind == 1:
+            for i in rng.integers(len(buf), size=int(rng.integers(1, 5))):
+                buf[i] ^= 1 << int(rng.integers(8))
+        else:
+            at = int(rng.integers(len(buf) - 8))
+            buf[at : at + 8] = rng.bytes(8)
+        try:
+            check_extractor(replace(section, model=bytes(buf)))
+            outcomes["accepted"] += 1
+        except MapFormatError:
+            outcomes["refused"] += 1
+    assert outcomes["refused"] > 500
 
 
 # ----------------------------------------------------------------- 7: smaller

@@ -333,7 +333,7 @@ class DecoderGraph:
 @dataclass(frozen=True, eq=False)
 class ExtractorGraph:
     """Query feature extractor as ONNX, and the input contract the runtime honours:
-    image [1, C, H, W] -> keypoints [K, 2] (x, y px), scores [K], descriptors [K, D]."""
+    image [H, W, C] -> keypoints [K, 2] (x, y px), scores [K], descriptors [K, D]."""
 
     model: bytes | memoryview
     """ONNX ModelProto bytes (single file, no external data)."""
