@@ -12,9 +12,10 @@ file's bytes; positions and descriptors are dequantized on demand.
 The file is read into process memory once, not memory-mapped: a mapped file that is
 truncated while a map is open kills the process with SIGBUS, and one rewritten in
 place would change under the validated views. The copy costs one read of the file:
-on a 7.2 MB map, open-and-validate takes 9-11 ms instead of 6-7 ms mapped, and both
-add 8.8 MB resident (validation touches every mapped page), but the copy is private
-memory the kernel cannot drop under pressure (``benchmarks/bench_mapopen.py``).
+on a 7.2 MB map, open-and-validate takes 2-5 ms longer than mapped (9-14 ms against
+6-12 ms, depending on the machine's load), and both add 9 MB resident (validation
+touches every mapped page), but the copy is private memory the kernel cannot drop
+under pressure (``benchmarks/bench_mapopen.py``).
 Only regular files are opened, without blocking on a FIFO.
 
 The section types (:mod:`splatloc_rt.schema.sections`, re-exported here) validate
