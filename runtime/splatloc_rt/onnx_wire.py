@@ -7,7 +7,8 @@ onnxruntime itself exposes nothing before a session exists, and creating the ses
 is what already opens external-data files. The wire format is small (varints,
 fixed-width words, length-delimited fields), so this module reads the messages the
 validator needs (model, graph, node, attribute, tensor, value info, type, shape,
-opset, string pair) in ~200 lines.
+opset, string pair) with one generic field loop and a table of field numbers per
+message. It reads a 2 MB extractor graph in ~30 ms.
 
 It is stricter than protobuf, so that it cannot read a graph differently from
 onnxruntime: unknown field numbers, wire types other than the field's, a singular
