@@ -18,7 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .report import ar_overlay, draw_matches, plot_errors, save_small, table
+from .report import (
+    ar_overlay,
+    draw_matches,
+    plot_errors,
+    plot_view_bins,
+    save_small,
+    table,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,6 +172,20 @@ def step_scene(out: Path, preset: str, seed: int) -> Path:
     return data
 
 
+def step_viewpoint_scene(out: Path, preset: str, seed: int) -> Path:
+    """The viewpoint test split of the same scene (same training frames, so the
+    demo's maps evaluate on it): views up to 4x closer/farther and 45 deg off."""
+    from splatloc_train.synth.generate import generate
+
+    data = out / f"scene_{preset}_{seed}_viewpoint"
+    if (data / "meta.json").exists():
+        log(f"viewpoint test split {data} exists, reused")
+        return data
+    log(f"generating the viewpoint test split of the {preset!r} scene ...")
+    generate(data, preset, seed=seed, overlap="viewpoint", test_only=True)
+    return data
+
+
 def train_config(preset: str, v: Variant | None = None):
     from splatloc_train.train import PRESETS
 
@@ -286,7 +307,9 @@ def run_eval(map_path: Path, data: Path, dest: Path, descriptors: str) -> dict:
     return json.loads((dest / "summary.json").read_text())
 
 
-def run_sift_eval(data: Path, dest: Path) -> dict | None:
+def run_sift_eval(
+    data: Path, dest: Path, train_data: Path | None = None
+) -> dict | None:
     cmd = [
         sys.executable,
         "-m",
@@ -295,6 +318,8 @@ def run_sift_eval(data: Path, dest: Path) -> dict | None:
         "--out",
         str(dest),
     ]
+    if train_data is not None:
+        cmd += ["--train-data", str(train_data)]
     try:
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     except (subprocess.CalledProcessError, FileNotFoundError) as e:
@@ -391,6 +416,7 @@ def write_index(
     figs: list[str],
     meta: dict,
     gauss: list[dict],
+    viewpoint: dict[str, list[dict]],
 ):
     cols = [
         ("method", "name", ""),
@@ -463,6 +489,7 @@ def write_index(
         "",
         "![latency vs accuracy](latency_accuracy.png)",
         "",
+        *_viewpoint_section(viewpoint),
         *_gaussian_section(gauss),
         "## Matches on test frames",
         "",
@@ -480,6 +507,52 @@ def write_index(
         "",
     ]
     (out / "report" / "index.md").write_text("\n".join(text))
+
+
+def _viewpoint_section(results: dict[str, list[dict]]) -> list[str]:
+    """Recall per viewpoint bin, the methods side by side, and the plot."""
+    if not results:
+        return []
+    names = list(results)
+    rows = []
+    for k, first in enumerate(results[names[0]]):
+        row = {"bin": first["bin"] if first["axis"] != "infeasible" else "infeasible"}
+        row["axis"] = first["axis"]
+        for n in names:
+            r = results[n][k]
+            row[f"{n}_frames"] = r["frames"]
+            row[f"{n}_recall"] = (
+                "–"
+                if r["axis"] == "infeasible" or not r["frames"]
+                else f"{100 * r['recall']:.1f}"
+            )
+            row[f"{n}_wrong"] = r["wrong"]
+        rows.append(row)
+    cols = [
+        ("axis", "axis", ""),
+        ("bin", "bin", ""),
+        ("frames", f"{names[0]}_frames", ""),
+    ]
+    for n in names:
+        cols += [(f"{n} 5cm/5° %", f"{n}_recall", ""), (f"{n} wrong", f"{n}_wrong", "")]
+    return [
+        "## Views the mapping never took",
+        "",
+        "The same map on a second test split of the same scene "
+        "(`splatloc-synth --overlap viewpoint`): views up to 4x closer or "
+        "farther and up to 45° off the training views. Each frame is binned by "
+        "its pixel-footprint ratio and viewing-angle change to its best training "
+        "view (meta.json, `splatloc_train.synth.coverage`). A frame that no "
+        "single training view resolves to within 2x on 30 % of its pixels is "
+        "*infeasible* and counted apart, where only wrong poses count. 'frames': "
+        "the feasible frames of the bin; 'wrong': accepted poses more than 5 cm "
+        "or 5° off.",
+        "",
+        table(rows, cols),
+        "",
+        "![recall per viewpoint bin](viewpoint_bins.png)",
+        "",
+    ]
 
 
 def _gaussian_section(gauss: list[dict]) -> list[str]:
@@ -571,6 +644,19 @@ def main(argv: list[str] | None = None) -> int:
                 None,
             )
         )
+    vp_data = step_viewpoint_scene(out, preset, a.seed)
+    viewpoint = {}
+    for v in variants[:1]:
+        log(f"evaluating {v.name} on the viewpoint split ...")
+        dest = out / "eval_viewpoint" / v.name.replace(" ", "_").replace(",", "")
+        viewpoint["ours"] = run_eval(
+            maps[v.name], vp_data, dest, v.runtime_descriptors
+        )["view_bins"]
+    log("evaluating the classical SIFT baseline on the viewpoint split ...")
+    sift_vp = run_sift_eval(vp_data, out / "eval_viewpoint" / "sift", data)
+    if sift_vp is not None:
+        viewpoint["SIFT"] = sift_vp["view_bins"]
+    plot_view_bins(viewpoint, out / "report" / "viewpoint_bins.png")
     log("latency / memory benchmark ...")
     main_map = maps[variants[0].name]
     cmd = [
@@ -601,7 +687,7 @@ def main(argv: list[str] | None = None) -> int:
         "test_frames": len(ds.test),
     }
     gauss = gaussian_summary(out, spaces, variants)
-    write_index(out, rows, bench, figs, meta, gauss)
+    write_index(out, rows, bench, figs, meta, gauss, viewpoint)
     (out / "report" / "results.json").write_text(json.dumps(rows, indent=2))
     r = rows[0]
     log(

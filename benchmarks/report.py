@@ -165,3 +165,39 @@ def table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
             cells.append("–" if v is None else format(v, fmt) if fmt else str(v))
         body.append("| " + " | ".join(cells) + " |")
     return "\n".join([head, sep, *body])
+
+
+def plot_view_bins(results: dict[str, list[dict]], path: Path) -> None:
+    """Recall at 5cm/5deg per scale bin and per angle bin, one bar per method
+    (``results``: method -> :func:`~.metrics.view_bins` rows); frame counts under
+    the bins, and the infeasible frames' wrong poses in the legend."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), dpi=110, sharey=True)
+    width = 0.8 / max(1, len(results))
+    for ax, axis, title in (
+        (axes[0], "scale", "scale ratio to the best training view"),
+        (axes[1], "angle", "viewing-angle change"),
+    ):
+        labels = None
+        for m, (name, rows) in enumerate(results.items()):
+            sel = [r for r in rows if r["axis"] == axis]
+            labels = [f"{r['bin']}\n({r['frames']})" for r in sel]
+            bad = next((r for r in rows if r["axis"] == "infeasible"), None)
+            tag = (
+                f"{name} ({bad['wrong']}/{bad['frames']} infeasible wrong)"
+                if bad
+                else name
+            )
+            x = np.arange(len(sel)) + (m - (len(results) - 1) / 2) * width
+            vals = [100 * r["recall"] if r["frames"] else 0.0 for r in sel]
+            ax.bar(x, vals, width, label=tag if axis == "scale" else None)
+        ax.set_xticks(np.arange(len(labels or [])), labels or [], fontsize=8)
+        ax.axhline(90, color="k", lw=0.6, ls="--")
+        ax.set_title(title, fontsize=10)
+        ax.set_ylim(0, 100)
+        ax.grid(alpha=0.3, axis="y")
+    axes[0].set_ylabel("localized within 5 cm / 5° (%)")
+    axes[0].legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

@@ -44,8 +44,9 @@ class ExportConfig:
     precision: Literal["fp32", "fp16", "int8"] = "fp16"
     """Storage of baked descriptors."""
     baked_from: Literal["fused", "field", "alpha", "alpha-rendered"] = "fused"
-    """Baked descriptors from the fused feature volume at the landmarks (default:
-    more discriminative), from the distilled field (the paper's decoder), or from
+    """Baked descriptors from the fused feature volume at the landmarks, merged with
+    the workspace's novel views when it has them (default: more discriminative),
+    from the distilled field (the paper's decoder), or from
     the Gaussians' alpha-blended latents (the LangSplat-style baseline; needs a
     workspace with Gaussians): the landmarks' key Gaussians' own latents ("alpha")
     or the latent maps rendered at the landmarks' spawning keyframes
@@ -96,7 +97,12 @@ def workspace_hash(ws: Workspace) -> str:
 def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapContents:
     """Collect everything a map holds from a finished workspace."""
     from splatloc_train.features.weights import WEIGHTS_SHA256
-    from splatloc_train.train import load_alpha_features, load_field, scene_box
+    from splatloc_train.train import (
+        landmark_descriptors,
+        load_alpha_features,
+        load_field,
+        scene_box,
+    )
 
     from .onnx_decoder import export_decoder
     from .onnx_extractor import export_extractor
@@ -145,7 +151,7 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
     baked = decoder = None
     if cfg.descriptors in ("baked", "both"):
         if cfg.baked_from == "fused":
-            baked = lm["descriptors"].astype(np.float32)
+            baked = landmark_descriptors(ws)
         elif cfg.baked_from == "field":
             baked = field.predict(xyz.astype(np.float32))
         elif cfg.baked_from == "alpha":

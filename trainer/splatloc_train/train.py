@@ -14,6 +14,9 @@ re-run skips finished stages and redoes changed ones and everything after them):
 5. ``landmarks`` — saliency of the key points over the keyframes, greedy selection.
 6. ``keyframes`` — retrieval codebook, a global descriptor per keyframe, and the
    landmarks each keyframe sees.
+7. ``novel_views`` — each keyframe re-rendered from virtual cameras 35 degrees to
+   either side; descriptors the renders give the landmarks are merged into theirs
+   (:mod:`.novel_views`), so views the mapping never took still match.
 
 The significance term ``Sig`` is the extractor's score at the spawning pixel (what
 the official code uses at test time) unless ``landmark_score="learned"``.
@@ -50,7 +53,8 @@ from .landmarks import (
     saliency,
     select_landmarks,
 )
-from .workspace import Workspace, atomic_path
+from .novel_views import NovelViewConfig, merge_descriptors, novel_view_descriptors
+from .workspace import Workspace, WorkspaceError, atomic_path
 
 
 @dataclass(frozen=True)
@@ -103,6 +107,9 @@ class TrainConfig:
     """``Sig`` of the saliency: "spawn" (the extractor score at the spawning pixel,
     what the official code uses at test time) or "learned" (the Gaussians' learned
     landmark score; needs ``gaussians``)."""
+    novel_views: NovelViewConfig = dataclasses.field(default_factory=NovelViewConfig)
+    """Virtual views whose descriptors are merged into the landmarks' (an empty
+    ``yaw_deg`` skips the stage)."""
     landmark_selection: str = "saliency"
     """"saliency": SplatLoc's greedy spread by saliency (Algorithm 1); "uniform": a
     seeded random subset of the candidates (the paper's ablation baseline)."""
@@ -191,7 +198,7 @@ def stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
         )
     }
     gauss = {**observe, "gaussians": c.gaussians}
-    return {
+    configs = {
         "observe": observe,
         "field": {**observe, "field": d["field"], "distill": d["distill"]},
         "gaussians": gauss,
@@ -216,6 +223,8 @@ def stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
             "visibility_tolerance": c.visibility_tolerance,
         },
     }
+    configs["novel_views"] = {**configs["keyframes"], "novel_views": d["novel_views"]}
+    return configs
 
 
 def _observe(run: _Run) -> dict[str, Any]:
@@ -653,6 +662,67 @@ def _keyframes(run: _Run) -> dict[str, Any]:
     }
 
 
+def _novel_views(run: _Run) -> dict[str, Any]:
+    """Descriptors of the landmarks in virtual views of every keyframe, merged into
+    the fused ones (``landmark_views.npz``; the exporter prefers them)."""
+    from .features.aliked import Aliked
+
+    cfg = run.config.novel_views
+    if not cfg.yaw_deg:
+        return {"files": [], "skipped": True}
+    lm = run.ws.load_arrays("landmarks")
+    kf = run.ws.load_arrays("keyframes")
+    index = run.ws.load_arrays("observations")["keyframe_index"]
+    off = kf["visible_offsets"].astype(np.int64)
+    seen = kf["visible_indices"].astype(np.int64)
+
+    def frames():
+        for j, i in enumerate(run.bar(index, desc="novel views", unit="kf")):
+            f = run.train[int(i)]
+            yield f.rgb, f.depth, f.T_wc, seen[off[j] : off[j + 1]]
+
+    views, counts = novel_view_descriptors(
+        frames(),
+        run.train.camera,
+        lm["xyz"].astype(np.float64),
+        Aliked.pretrained(run.config.extractor),
+        cfg,
+    )
+    merged = merge_descriptors(lm["descriptors"], views, counts, cfg.weight)
+    files = [
+        run.ws.save_arrays(
+            "landmark_views", descriptors=merged.astype(np.float16), counts=counts
+        )
+    ]
+    covered = float((counts.sum(0) > 0).mean())
+    run.log(
+        f"novel views: {len(cfg.yaw_deg)} per keyframe; {100 * covered:.0f} % of "
+        f"the landmarks seen in at least one"
+    )
+    return {
+        "files": files,
+        "views_per_keyframe": len(cfg.yaw_deg),
+        "landmarks_covered": covered,
+        "renders_per_landmark_median": float(np.median(counts.sum(0))),
+    }
+
+
+def landmark_descriptors(ws: Workspace) -> np.ndarray:
+    """The landmarks' fused descriptors (float32, unit), merged with their novel
+    views' when the workspace has them (:func:`_novel_views`)."""
+    if ws.has_stage("novel_views"):
+        rec = ws.stage_record("novel_views")
+        upstream = {k: v for k, v in rec["config"].items() if k != "novel_views"}
+        if upstream != ws.stage_record("keyframes")["config"]:
+            raise WorkspaceError(
+                f"workspace {ws.root}: the novel_views stage predates its landmarks; "
+                "re-run `splatloc-train` to finish it"
+            )
+        if not rec.get("skipped"):
+            return ws.load_arrays("landmark_views")["descriptors"].astype(np.float32)
+    return ws.load_arrays("landmarks")["descriptors"].astype(np.float32)
+
+
 STAGES: dict[str, Callable[[_Run], dict[str, Any]]] = {
     "observe": _observe,
     "field": _field,
@@ -660,6 +730,7 @@ STAGES: dict[str, Callable[[_Run], dict[str, Any]]] = {
     "gaussian_features": _gaussian_features,
     "landmarks": _landmarks,
     "keyframes": _keyframes,
+    "novel_views": _novel_views,
 }
 
 

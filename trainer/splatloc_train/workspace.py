@@ -188,6 +188,10 @@ class Workspace:
             self._meta["stages"].pop(s, None)
         self._save()
 
+    def has_stage(self, stage: str) -> bool:
+        """True when ``stage`` finished (with any config)."""
+        return stage in self._meta["stages"]
+
     def stage_record(self, stage: str) -> dict[str, Any]:
         rec = self._meta["stages"].get(stage)
         if rec is None:

@@ -1,0 +1,183 @@
+"""Landmark descriptors from views the mapping never took.
+
+ALIKED is neither viewpoint- nor scale-invariant, and the fused descriptor of a
+landmark is the mean over the keyframes' own viewpoints: a query 30-45 degrees off
+every keyframe matches it poorly. Each keyframe's RGB-D is therefore re-rendered
+from virtual cameras orbiting the point it looks at (by default 35 degrees to either
+side), ALIKED runs on those renders, and the descriptors sampled at the landmarks
+each render sees are merged into the landmark's descriptor (a view-synthesis use of
+the map that the SplatLoc paper does not make; viewpoint.md, mechanism 3).
+
+The render is a z-buffered forward warp of the keyframe's pixels, each splatted as a
+square as large as its magnification, with the disocclusion holes inpainted; a
+landmark next to a hole is not sampled. This is a simplification of rendering the
+Gaussian map (which needs its 15-minute training): it cannot fill what the keyframe
+did not see, and a warp of one keyframe cannot add detail it did not resolve.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+from numba import njit
+
+from splatloc_rt.camera import Camera
+from splatloc_rt.geometry import look_at
+
+from .keyframes import visible_landmarks
+
+_UP = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class NovelViewConfig:
+    """Which virtual views each keyframe is rendered from, and how they merge."""
+
+    yaw_deg: tuple[float, ...] = (35.0, -35.0)
+    """Orbits of the camera about the vertical through the point it looks at
+    (the median depth of the central ninth of the image); () disables the stage.
+    On the room's viewpoint split (seed 0) +-35 deg raised 5cm/5deg from 46.0 to
+    50.7 % and the ordinary test split from 86.0 to 89.3 %."""
+    weight: float = 0.5
+    """Weight of each virtual view's mean descriptor against the fused one (1)."""
+    depth_tolerance: float = 0.05
+    """A render sees a landmark when its warped depth agrees within this (metres)."""
+    hole_margin_px: int = 3
+    """Landmarks within this many pixels of a disocclusion hole are not sampled."""
+
+    def __post_init__(self) -> None:
+        if not all(np.isfinite(a) and abs(a) < 90 for a in self.yaw_deg):
+            raise ValueError(
+                f"NovelViewConfig.yaw_deg must be finite angles in (-90, 90), "
+                f"got {self.yaw_deg}"
+            )
+        if not self.weight > 0:
+            raise ValueError(f"NovelViewConfig.weight must be > 0, got {self.weight}")
+
+
+@njit(cache=True)
+def _splat(u, v, z, size, rgb, height, width):
+    """Z-buffered squares of ``size`` pixels centred at (u, v)."""
+    out = np.zeros((height, width, 3), np.uint8)
+    zbuf = np.full((height, width), np.inf, np.float32)
+    for i in range(len(u)):
+        s = size[i]
+        x0 = int(np.floor(u[i] - 0.5 * s + 0.5))
+        y0 = int(np.floor(v[i] - 0.5 * s + 0.5))
+        for y in range(max(y0, 0), min(y0 + s, height)):
+            for x in range(max(x0, 0), min(x0 + s, width)):
+                if z[i] < zbuf[y, x]:
+                    zbuf[y, x] = z[i]
+                    out[y, x, 0] = rgb[i, 0]
+                    out[y, x, 1] = rgb[i, 1]
+                    out[y, x, 2] = rgb[i, 2]
+    return out, zbuf
+
+
+def forward_warp(
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    camera: Camera,
+    T_src: np.ndarray,
+    T_dst: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The RGB-D frame ``rgb``/``depth`` seen from ``T_src`` re-rendered at ``T_dst``
+    (same intrinsics): (uint8 RGB with holes inpainted, planar depth with 0 in
+    holes, bool hole mask)."""
+    pts, idx = camera.backproject_depth(depth)
+    world = pts @ T_src[:3, :3].T + T_src[:3, 3]
+    pc = (world - T_dst[:3, 3]) @ T_dst[:3, :3]
+    front = pc[:, 2] > 0.05
+    uv, z = camera.project(pc[front])
+    # a source pixel covers about (z_src / z_dst)^2 target pixels
+    size = np.clip(np.ceil(1.3 * pts[front, 2] / z), 1, 6).astype(np.int64)
+    colours = np.ascontiguousarray(rgb.reshape(-1, 3)[idx[front]])
+    image, zbuf = _splat(
+        uv[:, 0], uv[:, 1], z.astype(np.float32), size, colours, camera.height,
+        camera.width,
+    )  # fmt: skip
+    hole = ~np.isfinite(zbuf)
+    image = cv2.inpaint(image, hole.astype(np.uint8), 3, cv2.INPAINT_TELEA)
+    return image, np.where(hole, 0.0, zbuf).astype(np.float32), hole
+
+
+def virtual_poses(
+    T_wc: np.ndarray, depth: np.ndarray, config: NovelViewConfig
+) -> list[np.ndarray]:
+    """Cameras orbiting the point the keyframe looks at by each ``yaw_deg``,
+    looking at it; none for a keyframe without valid central depth."""
+    h, w = depth.shape
+    centre = depth[h // 3 : 2 * h // 3, w // 3 : 2 * w // 3]
+    if not np.any(centre > 0):
+        return []
+    target = T_wc[:3, 3] + float(np.median(centre[centre > 0])) * T_wc[:3, 2]
+    out = []
+    for yaw in config.yaw_deg:
+        a = np.radians(yaw)
+        R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        eye = target + R @ (T_wc[:3, 3] - target)
+        try:
+            out.append(look_at(eye, target, _UP))
+        except ValueError:  # looking straight down or up: no vertical orbit
+            continue
+    return out
+
+
+def novel_view_descriptors(
+    frames: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    camera: Camera,
+    xyz: np.ndarray,
+    net,
+    config: NovelViewConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean unit descriptor of each landmark over the renders that see it, per
+    virtual view (index into ``config.yaw_deg``).
+
+    ``frames`` yields (rgb, depth, T_wc, ids of the landmarks the keyframe sees);
+    ``net`` is the :class:`~.features.aliked.Aliked` that made the map. Returns
+    (descriptors (V, N, D) float32, unit or zero; counts (V, N) int32).
+    """
+    n, dim = len(xyz), net.dim
+    sums = np.zeros((len(config.yaw_deg), n, dim), np.float64)
+    counts = np.zeros((len(config.yaw_deg), n), np.int32)
+    grow = np.ones((2 * config.hole_margin_px + 1,) * 2, np.uint8)
+    for rgb, depth, T_wc, seen in frames:
+        for k, T_v in enumerate(virtual_poses(T_wc, depth, config)):
+            image, vdepth, hole = forward_warp(rgb, depth, camera, T_wc, T_v)
+            ids = seen[
+                visible_landmarks(
+                    xyz[seen], T_v, camera, vdepth, config.depth_tolerance
+                )
+            ]
+            if len(ids) == 0:
+                continue
+            pc = (xyz[ids] - T_v[:3, 3]) @ T_v[:3, :3]
+            uv, _ = camera.project(pc)
+            near_hole = cv2.dilate(hole.astype(np.uint8), grow) > 0
+            ui = np.clip(np.rint(uv[:, 0]).astype(np.int64), 0, camera.width - 1)
+            vi = np.clip(np.rint(uv[:, 1]).astype(np.int64), 0, camera.height - 1)
+            keep = ~near_hole[vi, ui]
+            ids, uv = ids[keep], uv[keep]
+            if len(ids) == 0:
+                continue
+            with torch.inference_mode():
+                x = torch.from_numpy(image).permute(2, 0, 1)[None].float() / 255.0
+                enc = net.encode(x)
+                d = net.describe(enc, torch.from_numpy(uv).float()).numpy()
+            sums[k, ids] += d
+            counts[k, ids] += 1
+    norm = np.linalg.norm(sums, axis=2, keepdims=True)
+    return (sums / np.maximum(norm, 1e-12)).astype(np.float32), counts
+
+
+def merge_descriptors(
+    fused: np.ndarray, views: np.ndarray, counts: np.ndarray, weight: float
+) -> np.ndarray:
+    """Unit ``fused + weight * sum of the views that saw each landmark``."""
+    seen = (counts > 0)[..., None]
+    d = np.asarray(fused, np.float32) + weight * np.sum(views * seen, axis=0)
+    return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
