@@ -55,10 +55,14 @@ class Variant:
     """Gaussian preset trained into the workspace (``--gaussians`` rows only)."""
     landmark_score: str = "spawn"
     """``Sig`` of the saliency: the spawn pixel's score or the learned one."""
+    novel_views: bool = True
+    """Merge descriptors of virtual views into the landmarks' (stage novel_views)."""
 
     @property
     def ws_key(self) -> str:
         key = f"{self.selection}_{self.landmarks or 'default'}"
+        if not self.novel_views:
+            key += "_no-novel-views"
         if self.extractor != "aliked-n16":
             key += f"_{self.extractor}"
         if self.gaussians is not None:
@@ -69,7 +73,15 @@ class Variant:
 ALL = 10**9
 
 VARIANTS_FULL = (
-    Variant("SplatLoc-rt (ours)", "saliency landmarks, fused descriptors, fp16"),
+    Variant(
+        "SplatLoc-rt (ours)",
+        "saliency landmarks, fused descriptors merged with novel views', fp16",
+    ),
+    Variant(
+        "ours, no novel views",
+        "as ours, fused descriptors only (the keyframes' own viewpoints)",
+        novel_views=False,
+    ),
     Variant("ours, int8", "as ours, descriptors int8 + scale", precision="int8"),
     Variant(
         "ours, field baked",
@@ -147,12 +159,20 @@ VARIANTS_GAUSSIANS = (
     ),
 )
 """Rows that need the Gaussian map (``--gaussians``: two trainings of ~20 min)."""
-VARIANTS_QUICK = (
-    VARIANTS_FULL[0],
-    VARIANTS_FULL[5],
-    VARIANTS_FULL[6],
-    VARIANTS_FULL[7],
+VARIANTS_QUICK = tuple(
+    v
+    for v in VARIANTS_FULL
+    if v.name
+    in (
+        "SplatLoc-rt (ours)",
+        "ours, no novel views",
+        "stored descriptors",
+        "saliency 1000",
+        "uniform 1000",
+    )
 )
+VIEWPOINT_ROWS = ("SplatLoc-rt (ours)", "ours, no novel views")
+"""Rows also evaluated on the viewpoint split (beside the SIFT baseline)."""
 
 
 def log(msg: str) -> None:
@@ -187,6 +207,7 @@ def step_viewpoint_scene(out: Path, preset: str, seed: int) -> Path:
 
 
 def train_config(preset: str, v: Variant | None = None):
+    from splatloc_train.novel_views import NovelViewConfig
     from splatloc_train.train import PRESETS
 
     cfg = PRESETS["fast"]
@@ -209,6 +230,8 @@ def train_config(preset: str, v: Variant | None = None):
             gaussians=v.gaussians,
             landmark_score=v.landmark_score,
         )
+        if not v.novel_views:
+            cfg = dataclasses.replace(cfg, novel_views=NovelViewConfig(yaw_deg=()))
     return cfg
 
 
@@ -247,20 +270,22 @@ def _fork_source(
     out: Path, base: Path, preset: str, v: Variant, variants
 ) -> tuple[Path, tuple[str, ...]]:
     """The workspace a variant shares its finished upstream stages with: one that
-    already trained the same Gaussians (20+ minutes saved), else the base."""
+    already trained the same Gaussians (20+ minutes saved), else the base, with
+    every stage whose config (upstream included) the variant shares."""
     from splatloc_train.train import stage_configs
     from splatloc_train.workspace import Workspace
 
     shared = ("observe", "field", "gaussians", "gaussian_features")
+    want = stage_configs(train_config(preset, v))
     if v.gaussians is not None:
-        want = stage_configs(train_config(preset, v))
         for other in variants:
             p = out / f"ws_{other.ws_key}"
             if other.ws_key == v.ws_key or not (p / "workspace.json").exists():
                 continue
             if all(Workspace.open(p).stage_done(k, want[k]) for k in shared):
                 return p, shared
-    return base, ("observe", "field")
+    done = Workspace.open(base)
+    return base, tuple(k for k in want if done.stage_done(k, want[k]))
 
 
 def step_export(out: Path, spaces: dict[str, Path], variants) -> dict[str, Path]:
@@ -645,17 +670,20 @@ def main(argv: list[str] | None = None) -> int:
             )
         )
     vp_data = step_viewpoint_scene(out, preset, a.seed)
-    viewpoint = {}
-    for v in variants[:1]:
+    viewpoint, vp_summary = {}, {}
+    for v in variants:
+        if v.name not in VIEWPOINT_ROWS:
+            continue
         log(f"evaluating {v.name} on the viewpoint split ...")
         dest = out / "eval_viewpoint" / v.name.replace(" ", "_").replace(",", "")
-        viewpoint["ours"] = run_eval(
-            maps[v.name], vp_data, dest, v.runtime_descriptors
-        )["view_bins"]
+        s = run_eval(maps[v.name], vp_data, dest, v.runtime_descriptors)
+        viewpoint[v.name] = s["view_bins"]
+        vp_summary[v.name] = s
     log("evaluating the classical SIFT baseline on the viewpoint split ...")
     sift_vp = run_sift_eval(vp_data, out / "eval_viewpoint" / "sift", data)
     if sift_vp is not None:
         viewpoint["SIFT"] = sift_vp["view_bins"]
+        vp_summary["SIFT"] = sift_vp
     plot_view_bins(viewpoint, out / "report" / "viewpoint_bins.png")
     log("latency / memory benchmark ...")
     main_map = maps[variants[0].name]

@@ -32,7 +32,19 @@ def test_map_files_differ_when_exports_differ():
     assert set(VARIANTS_QUICK) <= set(VARIANTS_FULL)
 
 
-def test_fork_source_falls_back_to_the_base(tmp_path):
-    for v in ALL:
-        src, stages = _fork_source(tmp_path, tmp_path / "ws", "room", v, ALL)
-        assert src == tmp_path / "ws" and stages == ("observe", "field")
+def test_fork_source_shares_exactly_the_stages_whose_configs_agree(tmp_path):
+    from splatloc_train.train import stage_configs
+    from splatloc_train.workspace import Workspace
+
+    base = Workspace.create(tmp_path / "ws", {"dataset": "x", "format": "replica"})
+    for stage, cfg in stage_configs(train_config("room")).items():
+        base.mark_done(stage, cfg, [])
+    by_name = {v.name: v for v in ALL}
+    shared = {
+        name: _fork_source(tmp_path, tmp_path / "ws", "room", by_name[name], ALL)[1]
+        for name in ("ours, no novel views", "saliency 1000", "ours, t16")
+    }
+    upstream = ("observe", "field", "gaussians", "gaussian_features")
+    assert shared["ours, no novel views"] == (*upstream, "landmarks", "keyframes")
+    assert shared["saliency 1000"] == upstream
+    assert shared["ours, t16"] == ()  # another extractor: nothing in common

@@ -25,6 +25,7 @@ def test_training_writes_every_stage(e2e_scene, e2e_workspace):
         "gaussian_features",
         "landmarks",
         "keyframes",
+        "novel_views",
     }
     # the test config trains no Gaussians
     assert st["gaussians"]["skipped"] and st["gaussian_features"]["skipped"]
@@ -40,6 +41,10 @@ def test_training_writes_every_stage(e2e_scene, e2e_workspace):
     kf = ws.load_arrays("keyframes")
     assert kf["global_descriptors"].shape == (n_kf, 16 * 128)
     assert kf["visible_offsets"][-1] == len(kf["visible_indices"]) > 0
+    nv = ws.load_arrays("landmark_views")
+    assert nv["descriptors"].shape == lm["descriptors"].shape
+    assert nv["counts"].shape == (2, len(lm["xyz"]))
+    assert st["novel_views"]["landmarks_covered"] > 0.8
 
 
 def test_rerun_skips_finished_stages(e2e_scene, e2e_workspace):
@@ -66,6 +71,9 @@ def test_exported_map_holds_the_workspace(e2e_scene, e2e_workspace, e2e_map):
         assert m.keyframes.count == len(range(0, len(e2e_scene.train), 5))
         assert m.extractor.model_name == "aliked-n16"
         assert m.size < 8_000_000
+        # baked descriptors are the fused ones merged with the novel views'
+        merged = ws.load_arrays("landmark_views")["descriptors"].astype(np.float32)
+        np.testing.assert_allclose(m.descriptors.decode(), merged, atol=1e-3)
 
 
 def test_decoder_graph_matches_the_field(e2e_workspace, e2e_map):
@@ -76,13 +84,9 @@ def test_decoder_graph_matches_the_field(e2e_workspace, e2e_map):
     with MapFile.open(e2e_map) as m:
         xyz = m.landmarks.positions().astype(np.float32)
         onnx_desc = run_decoder(bytes(m.decoder.model), xyz)
-        baked = m.descriptors.decode()
     torch_desc = field.predict(xyz)
     cos = (onnx_desc * torch_desc).sum(1)
     assert cos.min() > 1 - 1e-4
-    # baked descriptors are the workspace's fused ones, stored as fp16
-    fused = Workspace.open(e2e_workspace[0]).load_arrays("landmarks")["descriptors"]
-    assert np.abs(baked - fused.astype(np.float32)).max() < 1e-3
 
 
 def test_inspect_and_export_cli(e2e_workspace, e2e_map, tmp_path):

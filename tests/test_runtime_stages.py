@@ -101,7 +101,7 @@ def synthetic_scene(n=300, outliers=0.5, noise_px=0.5, seed=2):
     return obs, pw, T_cw, ~bad
 
 
-@pytest.mark.parametrize("backend", ["usac_magsac", "ransac_p3p"])
+@pytest.mark.parametrize("backend", ["usac_magsac", "usac_prosac", "ransac_p3p"])
 def test_pnp_recovers_pose_with_half_outliers(backend):
     p2, p3, T_cw, good = synthetic_scene()
     res = estimate_pose(p2, p3, CAM, PnPOptions(backend=backend, threshold_px=3))
@@ -113,6 +113,20 @@ def test_pnp_recovers_pose_with_half_outliers(backend):
     assert res.inlier_mask[~good].mean() < 0.03
     err = reprojection_errors(res.cam_from_world, p2, p3, CAM)[res.inlier_mask]
     assert res.reprojection_error_px == pytest.approx(err.mean())
+
+
+def test_prosac_finds_a_pose_among_few_inliers_sorted_first():
+    # 8 % inliers: uniform sampling needs ~1e5 draws, PROSAC starts at the top
+    p2, p3, T_cw, good = synthetic_scene(n=1500, outliers=0.92, seed=3)
+    order = np.argsort(~good, kind="stable")  # inliers first, as by similarity
+    p2, p3 = p2[order], p3[order]
+    opts = {"threshold_px": 3, "iterations": 500}
+    prosac = estimate_pose(p2, p3, CAM, PnPOptions(backend="usac_prosac", **opts))
+    assert prosac.success and prosac.num_inliers >= 0.95 * good.sum()
+    dt, dr = pose_error(prosac.cam_from_world, T_cw)
+    assert dt < 0.01 and dr < 0.1
+    magsac = estimate_pose(p2, p3, CAM, PnPOptions(backend="usac_magsac", **opts))
+    assert not magsac.success or magsac.num_inliers < 0.5 * good.sum()
 
 
 def test_pnp_exact_data_is_exact_and_refinement_helps():

@@ -60,8 +60,12 @@ class LocalizerOptions:
     """Maximum RANSAC iterations."""
     ransac_confidence: float = 0.9999
     """RANSAC stopping confidence."""
-    pnp_backend: str = "usac_magsac"
-    """"usac_magsac" or "ransac_p3p" (see :mod:`splatloc_rt.pnp`)."""
+    pnp_backend: str = "usac_prosac"
+    """"usac_prosac", "usac_magsac" or "ransac_p3p" (see :mod:`splatloc_rt.pnp`).
+    Matches go to PnP most similar first, and PROSAC samples those first: views
+    far from the mapping path keep 5-10 % inliers among 1500 nearest-neighbour
+    matches, too few for 2000 uniform samples (room viewpoint split: 55.3 % at
+    5cm/5deg against MAGSAC's 50.7 %, test split 93.3 % against 89.3 %)."""
     guided_radius_px: float = 6.0
     """After a first pose with ``min_inliers`` inliers, every keypoint is re-matched
     among the landmarks that project within this radius, and the pose re-estimated
@@ -423,13 +427,16 @@ class Localizer:
         with timer.stage("decode"):
             lm_desc = self._descriptors(ids)
         with timer.stage("match"):
-            qi, li, _ = match_descriptors(
+            qi, li, sim = match_descriptors(
                 desc,
                 lm_desc,
                 mutual=self.options.mutual,
                 ratio=self.options.ratio_test,
                 min_similarity=self.options.min_similarity,
             )
+            # most similar first: PROSAC samples from the top of the list
+            order = np.argsort(-sim, kind="stable")
+            qi, li = qi[order], li[order]
         common = {
             "num_keypoints": len(kp),
             "num_candidates": len(ids),
@@ -494,7 +501,7 @@ class Localizer:
         T = pnp.cam_from_world
         pc = self._xyz[ids].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
         uv, _ = cam.project(pc)
-        gq, gl, _ = match_guided(
+        gq, gl, gsim = match_guided(
             desc,
             kp,
             lm_desc,
@@ -502,6 +509,8 @@ class Localizer:
             radius_px=o.guided_radius_px,
             min_similarity=o.min_similarity,
         )
+        order = np.argsort(-gsim, kind="stable")
+        gq, gl = gq[order], gl[order]
         if len(gq) < max(4, pnp.num_inliers):
             return pnp, qi, li
         second = estimate_pose(

@@ -17,7 +17,12 @@ import numpy as np
 from .camera import Camera
 from .geometry import make_pose
 
-Backend = Literal["usac_magsac", "ransac_p3p"]
+Backend = Literal["usac_magsac", "usac_prosac", "ransac_p3p"]
+_FLAGS = {
+    "usac_magsac": cv2.USAC_MAGSAC,
+    "usac_prosac": cv2.USAC_PROSAC,
+    "ransac_p3p": cv2.SOLVEPNP_P3P,
+}
 
 
 @dataclass(frozen=True)
@@ -31,7 +36,9 @@ class PnPOptions:
     confidence: float = 0.9999
     """RANSAC stopping confidence."""
     backend: Backend = "usac_magsac"
-    """Minimal-solver loop: OpenCV USAC/MAGSAC++ or classic RANSAC with P3P."""
+    """Minimal-solver loop: OpenCV USAC with MAGSAC++ scoring, USAC with PROSAC
+    sampling (correspondences must come best first: it draws from the top ones
+    before the rest), or classic RANSAC with P3P."""
     refine: bool = True
     """Levenberg-Marquardt refinement on the inliers, then inliers re-selected."""
     seed: int = 0
@@ -44,9 +51,9 @@ class PnPOptions:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
         if not 0 < self.confidence < 1:
             raise ValueError(f"confidence must be in (0, 1), got {self.confidence}")
-        if self.backend not in ("usac_magsac", "ransac_p3p"):
+        if self.backend not in _FLAGS:
             raise ValueError(
-                f"backend must be 'usac_magsac' or 'ransac_p3p', got {self.backend!r}"
+                f"backend must be one of {sorted(_FLAGS)}, got {self.backend!r}"
             )
 
 
@@ -88,7 +95,8 @@ def estimate_pose(
     camera: Camera,
     options: PnPOptions | None = None,
 ) -> PnPResult:
-    """RANSAC PnP on (N, 2) pixels and (N, 3) world points; needs N >= 4."""
+    """RANSAC PnP on (N, 2) pixels and (N, 3) world points, best matches first;
+    needs N >= 4."""
     opt = options or PnPOptions()
     p2 = np.ascontiguousarray(points2d, dtype=np.float64)
     p3 = np.ascontiguousarray(points3d, dtype=np.float64)
@@ -103,7 +111,7 @@ def estimate_pose(
         return _failure(n)
     K = camera.K
     cv2.setRNGSeed(opt.seed)
-    flags = cv2.USAC_MAGSAC if opt.backend == "usac_magsac" else cv2.SOLVEPNP_P3P
+    flags = _FLAGS[opt.backend]
     try:
         ok, rvec, tvec, inl = cv2.solvePnPRansac(
             p3,
