@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 
-# Sized for the test suite: a few hundred landmarks, a small table, two epochs.
+# Sized for the test suite: a few hundred landmarks, a small table, a short schedule.
 E2E_CONFIG_OVERRIDES = {
     "surface_samples": 30_000,
     "landmarks": 600,
-    "epochs": 3,
+    "max_steps": 600,
     "log2_table_size": 15,
 }
 
@@ -23,6 +23,6 @@ def e2e_train_config():
         TrainConfig(),
         surface_samples=o["surface_samples"],
         field=FieldConfig(log2_table_size=o["log2_table_size"]),
-        distill=DistillConfig(epochs=o["epochs"]),
+        distill=DistillConfig(max_steps=o["max_steps"], check_every=100),
         selection=SelectionConfig(n_landmarks=o["landmarks"]),
     )

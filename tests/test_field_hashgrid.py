@@ -14,7 +14,9 @@ from splatloc_train.field import (
     FieldConfig,
     GridLevels,
     HashGrid,
+    constant_descriptor,
     distill,
+    self_identification,
 )
 
 
@@ -95,15 +97,41 @@ def test_field_fits_a_smooth_descriptor_function():
     field = DescriptorField(
         np.zeros(3), np.full(3, 2.0), 32, FieldConfig(log2_table_size=14, n_levels=8)
     )
-    res = distill(
-        field, p, smooth_function(p), DistillConfig(epochs=10, batch_size=1024), False
-    )
-    assert res.n_holdout == 1000 and res.n_train == 19000
-    assert res.holdout_cosine > 0.95
-    assert res.epoch_loss[-1] < res.epoch_loss[0]
+    cfg = DistillConfig(max_steps=300, check_every=50, batch_size=1024)
+    res = distill(field, p, smooth_function(p), cfg, False)
+    assert res.n_holdout == 1000 and res.n_train == 19000 and res.steps <= 300
+    assert res.holdout_cosine > 0.95 > res.holdout_cosine_floor
+    assert res.window_loss[-1] < res.window_loss[0]
     # Fresh points, not in the training set, are fitted as well.
     q = rng.uniform(0, 2, size=(2000, 3))
     assert np.mean(np.sum(field.predict(q) * smooth_function(q), 1)) > 0.95
+
+
+def test_known_answer_fit_identifies_every_point():
+    """Points 30 cm apart with independent random descriptors: a converged field
+    memorises each, so every one is closest to its own descriptor."""
+    rng = np.random.default_rng(0)
+    g = np.arange(7) * 0.3 + 0.1
+    p = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    p += rng.uniform(-0.05, 0.05, p.shape)
+    d = rng.normal(size=(len(p), 32)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    field = DescriptorField(
+        np.zeros(3), np.full(3, 2.0), 32, FieldConfig(log2_table_size=14, n_levels=8)
+    )
+    cfg = DistillConfig(max_steps=3000, check_every=100, batch_size=256, lr=1e-2)
+    res = distill(field, p, d, cfg, False, keypoints=(p, d))
+    assert res.converged and res.n_keypoints == len(p) == 343
+    pred = field.predict(p)
+    assert self_identification(pred, d, p, 0.0, radius=10.0) == 1.0
+    assert self_identification(constant_descriptor(d), d, p, 0.0, radius=10.0) < 0.01
+
+
+def test_self_identification_ignores_ties_closer_than_the_separation():
+    p = np.array([[0.0, 0, 0], [0.001, 0, 0], [0.3, 0, 0]])
+    d = np.array([[1.0, 0], [1.0, 0], [0.0, 1]], np.float32)
+    assert self_identification(d, d, p, 0.0) == pytest.approx(1 / 3)
+    assert self_identification(d, d, p, 0.01) == 1.0
 
 
 def test_output_is_unit_and_points_outside_the_box_are_clamped():
@@ -168,3 +196,35 @@ def test_bad_input_is_rejected():
         distill(field, p[:5], np.ones((5, 8)), progress=False)
     with pytest.raises(ValueError, match="points must be"):
         field.predict(np.full((3, 3), np.nan))
+
+
+def test_decoder_parity_after_pruning_and_fp16():
+    """The shipped decoder (untouched rows zeroed, fp16 table) gives the torch
+    field's descriptors on the surface, in torch and in onnxruntime alike."""
+    pytest.importorskip("onnxscript")
+    from splatloc_export.onnx_decoder import decoder_field, export_decoder, run_decoder
+
+    field = DescriptorField(
+        np.zeros(3),
+        np.array([3.0, 2.0, 1.0]),
+        16,
+        FieldConfig(log2_table_size=12, n_levels=8, hidden=32),
+    ).eval()
+    with torch.no_grad():
+        field.grid.table.uniform_(-1.0, 1.0)
+    rng = np.random.default_rng(0)
+    surface = np.c_[
+        rng.uniform(0, 3, 4000), rng.uniform(0, 2, 4000), np.full(4000, 0.5)
+    ]
+    shipped = decoder_field(field, surface)
+    assert shipped.grid.table.dtype == torch.float16
+    zero = (shipped.grid.table == 0).all(1).float().mean().item()
+    assert zero > 0.3  # a plane leaves a third of even this small table untouched
+    q = surface[:500].astype(np.float32)
+    want = field.predict(q)
+    np.testing.assert_allclose(shipped.predict(q), want, atol=2e-3)
+    onnx = pytest.importorskip("onnx")
+    model = export_decoder(field, surface)
+    inits = {i.data_type for i in onnx.load_from_string(model).graph.initializer}
+    assert onnx.TensorProto.FLOAT16 in inits
+    np.testing.assert_allclose(run_decoder(model, q), shipped.predict(q), atol=1e-5)

@@ -29,7 +29,7 @@ def test_training_writes_every_stage(e2e_scene, e2e_workspace):
     # the test config trains no Gaussians
     assert st["gaussians"]["skipped"] and st["gaussian_features"]["skipped"]
     assert st["observe"]["keyframes"] == n_kf and st["observe"]["key_points"] > 500
-    assert st["field"]["holdout_cosine"] > 0.85  # 3 epochs; the fast preset: 0.98
+    assert st["field"]["holdout_cosine"] > 0.85
     assert st["landmarks"]["landmarks"] == E2E_CONFIG_OVERRIDES["landmarks"]
     lm = ws.load_arrays("landmarks")
     kp = ws.load_arrays("keypoints")
@@ -40,6 +40,49 @@ def test_training_writes_every_stage(e2e_scene, e2e_workspace):
     kf = ws.load_arrays("keyframes")
     assert kf["global_descriptors"].shape == (n_kf, 16 * 128)
     assert kf["visible_offsets"][-1] == len(kf["visible_indices"]) > 0
+
+
+def test_field_stage_records_metrics_that_can_fail(e2e_workspace):
+    """The field's identification metrics sit far above the constant descriptor's,
+    and the convergence record is consistent with the schedule."""
+    _, summary, lines = e2e_workspace
+    f = summary["stages"]["field"]
+    assert 0 < f["steps"] <= E2E_CONFIG_OVERRIDES["max_steps"]
+    assert len(f["window_loss"]) == f["steps"] // 100
+    assert f["window_loss"][-1] < 0.5 * f["window_loss"][0]
+    assert f["holdout_cosine"] > f["holdout_cosine_floor"]
+    assert f["self_identification"] > f["self_identification_floor"] + 0.3
+    assert f["heldout_identification"] > f["heldout_identification_floor"] + 0.1
+    assert f["heldout_identification_fused"] > f["heldout_identification_floor"]
+    assert any("self-identification" in ln and "constant" in ln for ln in lines)
+
+
+def test_a_pickled_field_checkpoint_is_refused(e2e_workspace, tmp_path):
+    import shutil
+
+    import torch
+
+    from splatloc_train.train import load_field
+
+    ws_path = tmp_path / "ws"
+    shutil.copytree(e2e_workspace[0], ws_path)
+    marker = tmp_path / "ran"
+    torch.save({"state_dict": _Payload(marker)}, ws_path / "field.pt")
+    with pytest.raises(ValueError, match="not a plain-tensor field checkpoint") as e:
+        load_field(Workspace.open(ws_path))
+    assert "\n" not in str(e.value)
+    assert not marker.exists()
+    assert load_field(Workspace.open(e2e_workspace[0])).descriptor_dim == 128
+
+
+class _Payload:
+    """Unpickling this would create ``marker``: what a hostile checkpoint does."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (type(self.marker).touch, (self.marker,))
 
 
 def test_rerun_skips_finished_stages(e2e_scene, e2e_workspace):

@@ -159,7 +159,9 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
             )
             baked = feats.rendered_at(model, xyz, view, kf["T_wc"], cam)
     if cfg.descriptors in ("decoder", "both"):
-        decoder = DecoderGraph(export_decoder(field), field.descriptor_dim)
+        samples = ws.load_arrays("samples")["points"]
+        on_surface = np.concatenate([samples, xyz.astype(np.float32)])
+        decoder = DecoderGraph(export_decoder(field, on_surface), field.descriptor_dim)
     return MapContents(
         scene=Scene(box_min, box_max),
         landmark_xyz=xyz,

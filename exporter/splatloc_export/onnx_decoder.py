@@ -2,12 +2,14 @@
 
 The field is written with ONNX-exportable ops only (gather, integer arithmetic,
 bitwise xor), so the dynamo exporter translates it at opset 18 with a dynamic batch.
-The hash table is stored as fp32 initializers; storing it as fp16 (half the file,
-research/raster.md §3) is not done yet, because the baked-descriptor map is smaller
-still and is the default.
+The hash table is stored as an fp16 initializer (gathered, then cast to fp32: half
+the file, research/raster.md §3), and the rows no surface point interpolates from
+are zeroed: the runtime only decodes on the surface, and zero rows compress.
 """
 
 from __future__ import annotations
+
+import copy
 
 import numpy as np
 
@@ -17,11 +19,26 @@ INPUT_NAME = "xyz"
 OUTPUT_NAME = "descriptors"
 
 
-def export_decoder(field) -> bytes:
-    """Serialised ONNX graph of a :class:`splatloc_train.field.DescriptorField`."""
+def decoder_field(field, surface_points: np.ndarray | None = None):
+    """A copy of ``field`` as the map ships it: rows untouched by ``surface_points``
+    zeroed (None keeps all), the table in fp16."""
     import torch
 
-    field = field.eval()
+    out = copy.deepcopy(field).eval()
+    with torch.no_grad():
+        if surface_points is not None:
+            unused = torch.from_numpy(~out.touched_rows(surface_points))
+            out.grid.table[unused] = 0.0
+        out.grid.table.data = out.grid.table.data.half()
+    return out
+
+
+def export_decoder(field, surface_points: np.ndarray | None = None) -> bytes:
+    """Serialised ONNX graph of a :class:`splatloc_train.field.DescriptorField`,
+    pruned to ``surface_points`` and with an fp16 table (:func:`decoder_field`)."""
+    import torch
+
+    field = decoder_field(field, surface_points)
     example = torch.zeros(64, 3, dtype=torch.float32) + field.box_min
     model = export_module(
         field,

@@ -28,6 +28,18 @@ def _summary_lines(s: dict) -> list[str]:
             "field cosine",
             f"{f['holdout_cosine']:.4f} (held-out, p10 {f['holdout_cosine_p10']:.4f})",
         ),
+        (
+            "field identification",
+            f"self {100 * f['self_identification']:.1f} % (constant descriptor "
+            f"{100 * f['self_identification_floor']:.1f} %), held-out "
+            + (
+                "not measured"
+                if f["heldout_identification"] is None
+                else f"{100 * f['heldout_identification']:.1f} % (fused "
+                f"{100 * f['heldout_identification_fused']:.1f} %, constant "
+                f"{100 * f['heldout_identification_floor']:.1f} %)"
+            ),
+        ),
         ("retrieval", f"{kf['global_dim']}-d VLAD per keyframe"),
     ]
     g = st.get("gaussians", {})

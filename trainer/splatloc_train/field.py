@@ -147,7 +147,8 @@ class HashGrid(nn.Module):
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         idx, w = self.indices(u)
         n, L = idx.shape[0], idx.shape[1]
-        feats = torch.index_select(self.table, 0, idx.reshape(-1))
+        # cast after the gather: an exported fp16 table stays fp16 in the graph
+        feats = torch.index_select(self.table, 0, idx.reshape(-1)).float()
         feats = feats.reshape(n, L, 8, -1)
         return (feats * w[..., None]).sum(2).reshape(n, -1)
 
@@ -212,6 +213,18 @@ class DescriptorField(nn.Module):
         return self.grid.table.numel()
 
     @torch.no_grad()
+    def touched_rows(self, points: np.ndarray, batch: int = 65536) -> np.ndarray:
+        """(rows,) bool: the table rows any of ``points`` interpolates from."""
+        p = np.asarray(points, np.float32)
+        used = torch.zeros(self.grid.table.shape[0], dtype=torch.bool)
+        for s in range(0, len(p), batch):
+            idx, _ = self.grid.indices(
+                self.normalize(torch.from_numpy(p[s : s + batch]))
+            )
+            used[idx.reshape(-1)] = True
+        return used.numpy()
+
+    @torch.no_grad()
     def predict(self, points: np.ndarray, batch: int = 65536) -> np.ndarray:
         """Descriptors (N, D) float32 for world points (N, 3), in batches."""
         p = np.asarray(points, np.float32)
@@ -229,15 +242,36 @@ class DescriptorField(nn.Module):
 
 @dataclass(frozen=True)
 class DistillConfig:
-    """Surface-aware distillation (Adam as SplatLoc; batch/epochs sized for CPU)."""
+    """Surface-aware distillation, a schedule of Adam steps run to a plateau.
+
+    The reference recipe (the official SplatLoc ``train_decoder.py``) takes Adam at
+    lr 1e-3, batch 256, for 41 epochs over every fused surface vertex: tens of
+    thousands of steps on a GPU. Here the loss, optimiser and lr are the
+    reference's; the batch is 4x larger because on 2 CPU cores a step's cost is
+    mostly the dense Adam update of the whole table, so 1024 points cost little more
+    than 256 and give a less noisy gradient at the same lr. The data differ: a
+    share of every batch is drawn from the landmark candidates (the key points,
+    with their fused descriptors), which the reference does not single out, and
+    the rest from the surface samples. Training stops when the loss of a window of
+    ``check_every`` steps improves by less than ``rel_tol`` on the window before,
+    after ``lr_drops`` tenfold lr drops at such plateaus, or at ``max_steps``.
+    """
 
     lr: float = 1e-3
-    """Adam learning rate for grid and MLP."""
-    batch_size: int = 4096
-    """Surface samples per step (official: 256 on a GPU)."""
-    epochs: int = 10
-    """Passes over the training samples (official: 41; on the generated room the
-    held-out cosine is 0.925 after 1 and 0.987 after 10)."""
+    """Adam learning rate for grid and MLP (the reference's)."""
+    batch_size: int = 1024
+    """Points per step (reference: 256 on a GPU)."""
+    max_steps: int = 12_000
+    """Upper bound of the schedule."""
+    check_every: int = 250
+    """Steps per window of the convergence check."""
+    rel_tol: float = 0.01
+    """A window whose mean loss improves by less than this fraction on the one
+    before is a plateau."""
+    lr_drops: int = 1
+    """Plateaus met with a tenfold lr drop before the next one stops training."""
+    keypoint_share: float = 0.5
+    """Share of each batch drawn from the key points (when given)."""
     betas: tuple[float, float] = (0.9, 0.99)
     """Adam betas."""
     grid_eps: float = 1e-15
@@ -245,17 +279,23 @@ class DistillConfig:
     mlp_weight_decay: float = 1e-6
     """L2 weight decay of the MLP only."""
     holdout_fraction: float = 0.05
-    """Share of the samples kept out of training to report the cosine on."""
+    """Share of the surface samples kept out of training to report the cosine on."""
     seed: int = 0
-    """Seed of the hold-out split and the shuffling."""
+    """Seed of the hold-out split and the batches."""
 
     def __post_init__(self) -> None:
         if not (self.lr > 0 and self.grid_eps > 0 and self.mlp_weight_decay >= 0):
             raise ValueError("DistillConfig: lr and grid_eps must be > 0, decay >= 0")
-        if not (isinstance(self.batch_size, int) and self.batch_size >= 1):
-            raise ValueError("DistillConfig.batch_size must be a positive integer")
-        if not (isinstance(self.epochs, int) and self.epochs >= 1):
-            raise ValueError("DistillConfig.epochs must be a positive integer")
+        for name in ("batch_size", "max_steps", "check_every"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"DistillConfig.{name} must be a positive integer")
+        if not (isinstance(self.lr_drops, int) and self.lr_drops >= 0):
+            raise ValueError("DistillConfig.lr_drops must be a non-negative integer")
+        if not self.rel_tol >= 0:
+            raise ValueError("DistillConfig.rel_tol must be >= 0")
+        if not 0.0 <= self.keypoint_share < 1.0:
+            raise ValueError("DistillConfig.keypoint_share must be in [0, 1)")
         if not 0.0 < self.holdout_fraction < 1.0:
             raise ValueError("DistillConfig.holdout_fraction must be in (0, 1)")
 
@@ -264,15 +304,33 @@ class DistillConfig:
 class DistillResult:
     """What a distillation run measured."""
 
-    epoch_loss: tuple[float, ...]
-    """Mean training loss (1 - cos) per epoch."""
+    window_loss: tuple[float, ...]
+    """Mean training loss (1 - cos) of each window of ``check_every`` steps."""
+    steps: int
+    """Adam steps taken."""
+    converged: bool
+    """Stopped at a plateau rather than at ``max_steps``."""
     holdout_cosine: float
     """Mean cosine between field and fused descriptors on held-out samples."""
     holdout_cosine_p10: float
     """10th percentile of the held-out cosine (the poorly fitted tail)."""
+    holdout_cosine_floor: float
+    """The held-out cosine of the constant scene-mean descriptor (what a field that
+    learnt nothing local scores)."""
     n_train: int
     n_holdout: int
+    n_keypoints: int
     seconds: float
+
+
+def _check_targets(p: np.ndarray, d: np.ndarray, dim: int, what: str) -> None:
+    if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
+        raise ValueError(f"{what} points must be a finite (N, 3) array, got {p.shape}")
+    if d.shape != (len(p), dim) or not np.all(np.isfinite(d)):
+        raise ValueError(
+            f"{what} descriptors must be finite with shape ({len(p)}, {dim}),"
+            f" got {d.shape}"
+        )
 
 
 def distill(
@@ -281,18 +339,16 @@ def distill(
     descriptors: np.ndarray,
     config: DistillConfig | None = None,
     progress: bool = True,
+    keypoints: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> DistillResult:
-    """Fit ``field`` to unit ``descriptors`` at surface ``points`` with loss 1 - cos."""
+    """Fit ``field`` to unit ``descriptors`` at surface ``points`` with loss 1 - cos;
+    ``keypoints`` = (points, descriptors) of the landmark candidates, which then
+    fill ``keypoint_share`` of every batch."""
     cfg = config or DistillConfig()
+    D = field.descriptor_dim
     p = np.asarray(points, np.float32)
     d = np.asarray(descriptors, np.float32)
-    if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
-        raise ValueError(f"points must be a finite (N, 3) array, got {p.shape}")
-    if d.shape != (len(p), field.descriptor_dim) or not np.all(np.isfinite(d)):
-        raise ValueError(
-            f"descriptors must be finite with shape ({len(p)}, {field.descriptor_dim}),"
-            f" got {d.shape}"
-        )
+    _check_targets(p, d, D, "surface")
     if len(p) < 20:
         raise ValueError(f"need at least 20 surface samples to distill, got {len(p)}")
     t0 = time.perf_counter()
@@ -300,10 +356,17 @@ def distill(
     perm = torch.randperm(len(p), generator=gen)
     n_hold = max(1, round(cfg.holdout_fraction * len(p)))
     hold, train = perm[:n_hold], perm[n_hold:]
-    P, Dt = (
-        torch.from_numpy(p),
-        torch.from_numpy(F.normalize(torch.from_numpy(d)).numpy()),
-    )
+    P, Dt = torch.from_numpy(p), F.normalize(torch.from_numpy(d), dim=-1)
+    n_kp, n_b_kp = 0, 0
+    if keypoints is not None:
+        kp = np.asarray(keypoints[0], np.float32)
+        kd = np.asarray(keypoints[1], np.float32)
+        _check_targets(kp, kd, D, "key point")
+        n_kp = len(kp)
+        if n_kp:
+            KP, KD = torch.from_numpy(kp), F.normalize(torch.from_numpy(kd), dim=-1)
+            n_b_kp = round(cfg.keypoint_share * cfg.batch_size)
+    n_b_s = cfg.batch_size - n_b_kp
     opt = torch.optim.Adam(
         [
             {"params": [field.grid.table], "eps": cfg.grid_eps},
@@ -312,32 +375,88 @@ def distill(
         lr=cfg.lr,
         betas=cfg.betas,
     )
-    steps = math.ceil(len(train) / cfg.batch_size)
-    losses = []
+    windows: list[float] = []
+    drops, converged, total, step = 0, False, 0.0, 0
     field.train()
-    with tqdm(
-        total=cfg.epochs * steps, desc="distill field", disable=not progress
-    ) as bar:
-        for _ in range(cfg.epochs):
-            order = train[torch.randperm(len(train), generator=gen)]
+    with tqdm(total=cfg.max_steps, desc="distill field", disable=not progress) as bar:
+        for step in range(1, cfg.max_steps + 1):
+            b = train[torch.randint(len(train), (n_b_s,), generator=gen)]
+            x, y = P[b], Dt[b]
+            if n_b_kp:
+                k = torch.randint(n_kp, (n_b_kp,), generator=gen)
+                x, y = torch.cat([x, KP[k]]), torch.cat([y, KD[k]])
+            loss = 1.0 - (field(x) * y).sum(-1).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += float(loss.detach())
+            bar.update()
+            if step % cfg.check_every:
+                continue
+            windows.append(total / cfg.check_every)
             total = 0.0
-            for s in range(steps):
-                b = order[s * cfg.batch_size : (s + 1) * cfg.batch_size]
-                loss = 1.0 - (field(P[b]) * Dt[b]).sum(-1).mean()
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                total += float(loss.detach()) * len(b)
-                bar.update()
-            losses.append(total / len(train))
-            bar.set_postfix(loss=f"{losses[-1]:.4f}")
+            bar.set_postfix(loss=f"{windows[-1]:.4f}")
+            if (
+                len(windows) >= 2
+                and windows[-2] - windows[-1] < cfg.rel_tol * windows[-2]
+            ):
+                if drops == cfg.lr_drops:
+                    converged = True
+                    break
+                drops += 1
+                for g in opt.param_groups:
+                    g["lr"] *= 0.1
     field.eval()
     cos = (field.predict(p[hold.numpy()]) * Dt[hold].numpy()).sum(-1)
+    mean = F.normalize(Dt[train].mean(0), dim=0).numpy()
     return DistillResult(
-        tuple(losses),
+        tuple(windows),
+        step,
+        converged,
         float(cos.mean()),
         float(np.percentile(cos, 10)),
+        float((Dt[hold].numpy() @ mean).mean()),
         len(train),
         n_hold,
+        n_kp,
         time.perf_counter() - t0,
     )
+
+
+def self_identification(
+    predicted: np.ndarray,
+    fused: np.ndarray,
+    xyz: np.ndarray,
+    min_separation: float,
+    radius: float = 0.5,
+    queries: int = 2000,
+    seed: int = 0,
+) -> float:
+    """Share of (up to ``queries`` sampled) candidates whose ``predicted`` descriptor
+    is closer to their own ``fused`` descriptor than to the fused descriptor of
+    every other candidate between ``min_separation`` and ``radius`` metres away:
+    whether the field tells neighbouring landmarks apart, which the mean cosine
+    does not show. Candidates closer than ``min_separation`` are left out as
+    competitors: a few mm apart they share their nearest surface samples, so their
+    fused descriptors tie and no descriptor could tell them apart."""
+    from scipy.spatial import cKDTree
+
+    xyz = np.asarray(xyz, np.float64)
+    if not len(xyz):
+        raise ValueError("self_identification needs at least one candidate")
+    rng = np.random.default_rng(seed)
+    q = np.sort(rng.choice(len(xyz), min(queries, len(xyz)), replace=False))
+    hits = 0
+    for i, nb in zip(q, cKDTree(xyz).query_ball_point(xyz[q], radius), strict=True):
+        nb = np.asarray(nb, np.int64)
+        nb = nb[np.linalg.norm(xyz[nb] - xyz[i], axis=1) >= max(min_separation, 1e-9)]
+        own = float(fused[i] @ predicted[i])
+        hits += not len(nb) or own > float((fused[nb] @ predicted[i]).max())
+    return hits / len(q)
+
+
+def constant_descriptor(fused: np.ndarray) -> np.ndarray:
+    """The scene-mean descriptor for every row: the floor of the field metrics."""
+    m = np.asarray(fused, np.float64).mean(0)
+    m /= max(np.linalg.norm(m), 1e-12)
+    return np.broadcast_to(m.astype(np.float32), np.shape(fused))

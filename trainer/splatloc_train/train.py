@@ -39,7 +39,14 @@ from .codebook import learn_codebook
 from .data import Dataset, Sequence
 from .features.extractor import AlikedExtractor
 from .features.keypoints import KeypointConfig
-from .field import DescriptorField, DistillConfig, FieldConfig, distill
+from .field import (
+    DescriptorField,
+    DistillConfig,
+    FieldConfig,
+    constant_descriptor,
+    distill,
+    self_identification,
+)
 from .fusion import FeatureVolume, FusionConfig
 from .gaussians.features import AlphaFeatureConfig
 from .keyframes import select_keyframes, spawn_points, to_csr, visible_landmarks
@@ -88,6 +95,9 @@ class TrainConfig:
     fusion: FusionConfig = dataclasses.field(default_factory=FusionConfig)
     field: FieldConfig = dataclasses.field(default_factory=FieldConfig)
     distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
+    field_probe_frames: int = 6
+    """Training frames between keyframes whose key points measure the field's
+    held-out identification (0: skip; each costs one ALIKED pass)."""
     saliency: SaliencyConfig = dataclasses.field(default_factory=SaliencyConfig)
     selection: SelectionConfig = dataclasses.field(default_factory=SelectionConfig)
     gaussians: str | None = None
@@ -127,6 +137,10 @@ class TrainConfig:
                 "landmark_score='learned' needs Gaussians: set gaussians to a preset "
                 "(splatloc-train --gaussians fast)"
             )
+        if not (
+            isinstance(self.field_probe_frames, int) and self.field_probe_frames >= 0
+        ):
+            raise ValueError("field_probe_frames must be a non-negative integer")
         if self.landmark_selection not in ("saliency", "uniform"):
             raise ValueError(
                 f"landmark_selection must be 'saliency' or 'uniform', "
@@ -138,11 +152,10 @@ class TrainConfig:
 
 
 PRESETS: dict[str, TrainConfig] = {
-    # minutes on 2 CPU cores: a smaller table and fewer distillation epochs
+    # minutes on 2 CPU cores: fewer surface samples and a smaller table
     "fast": TrainConfig(
         surface_samples=150_000,
         field=FieldConfig(log2_table_size=17),
-        distill=DistillConfig(epochs=8),
     ),
     "default": TrainConfig(gaussians="fast"),
 }
@@ -193,7 +206,14 @@ def stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
     gauss = {**observe, "gaussians": c.gaussians}
     return {
         "observe": observe,
-        "field": {**observe, "field": d["field"], "distill": d["distill"]},
+        "field": {
+            **observe,
+            "field": d["field"],
+            "distill": d["distill"],
+            "landmark_voxel": c.landmark_voxel,
+            "landmark_descriptor_k": c.landmark_descriptor_k,
+            "field_probe_frames": c.field_probe_frames,
+        },
         "gaussians": gauss,
         "gaussian_features": {**gauss, "alpha_features": d["alpha_features"]},
         "landmarks": {
@@ -312,25 +332,118 @@ def scene_box(points: np.ndarray, margin: float = 0.1) -> tuple[np.ndarray, np.n
     return p.min(0) - margin, p.max(0) + margin
 
 
+def _field_targets(run: _Run) -> dict[str, np.ndarray]:
+    """Fused descriptors of every key point (supervision) and of the landmark
+    candidates, one key point per ``landmark_voxel`` (the self-identification
+    set)."""
+    cfg = run.config
+    s = run.ws.load_arrays("samples")
+    kp = run.ws.load_arrays("keypoints")
+    key = np.flatnonzero(kp["is_key"])
+    xyz = kp["xyz"][key]
+    desc = fused_descriptors(s, xyz, cfg.landmark_descriptor_k)
+    cand = one_per_voxel(xyz, kp["score"][key], cfg.landmark_voxel)
+    return {"xyz": xyz, "desc": desc, "cand_xyz": xyz[cand], "cand_desc": desc[cand]}
+
+
+def _heldout_identification(
+    run: _Run, cand_xyz: np.ndarray, by: dict[str, np.ndarray], radius: float = 0.5
+) -> dict[str, float]:
+    """Top-1 identification of held-out frames' key points: each key pixel of a
+    training frame between keyframes (not fused) is back-projected, its nearest
+    candidate within ``landmark_voxel`` is the answer, and the guess is the
+    candidate within ``radius`` whose descriptor (per entry of ``by``) is most
+    similar to the pixel's ALIKED descriptor."""
+    from scipy.spatial import cKDTree
+
+    cfg, seq = run.config, run.train
+    kf = run.keyframes()
+    mid = np.setdiff1d(np.flatnonzero(seq.valid), kf)
+    if cfg.field_probe_frames == 0 or not len(mid):
+        return {}
+    frames = mid[np.linspace(0, len(mid) - 1, cfg.field_probe_frames).astype(int)]
+    extractor = AlikedExtractor.pretrained(cfg.extractor)
+    tree = cKDTree(cand_xyz)
+    rng = np.random.default_rng(cfg.seed)
+    hits = dict.fromkeys(by, 0)
+    n = 0
+    for i in np.unique(frames):
+        f = seq[int(i)]
+        with torch.inference_mode():
+            desc, score = extractor.dense(torch.from_numpy(f.rgb))
+        pts = spawn_points(
+            f.depth,
+            score[0, 0].numpy(),
+            f.T_wc,
+            seq.camera,
+            threshold=cfg.key_score_threshold,
+            subsample=1 << 30,
+            rng=rng,
+        )
+        dist, truth = tree.query(pts.xyz)
+        ok = np.flatnonzero(pts.is_key & (dist < cfg.landmark_voxel))
+        ok = rng.choice(ok, min(len(ok), 500), replace=False)
+        uv = pts.uv[ok].astype(np.int64)
+        q = desc[0][:, uv[:, 1], uv[:, 0]].T.numpy()
+        for j, nb in enumerate(tree.query_ball_point(pts.xyz[ok], radius)):
+            nb = np.asarray(nb, np.int64)
+            for name, d in by.items():
+                hits[name] += int(nb[np.argmax(d[nb] @ q[j])] == truth[ok[j]])
+        n += len(ok)
+    return {name: h / max(n, 1) for name, h in hits.items()} | {"queries": n}
+
+
 def _field(run: _Run) -> dict[str, Any]:
     cfg = run.config
     s = run.ws.load_arrays("samples")
     surf = run.ws.load_arrays("surface")
+    t = _field_targets(run)
     lo, hi = scene_box(surf["vertices"])
     net = DescriptorField(lo, hi, s["descriptors"].shape[1], cfg.field, seed=cfg.seed)
     res = distill(
-        net, s["points"], s["descriptors"].astype(np.float32), cfg.distill, run.progress
+        net,
+        s["points"],
+        s["descriptors"].astype(np.float32),
+        cfg.distill,
+        run.progress,
+        keypoints=(t["xyz"], t["desc"]),
+    )
+    cx, cd = t["cand_xyz"], t["cand_desc"]
+    by = {"field": net.predict(cx), "fused": cd, "constant": constant_descriptor(cd)}
+    selfid = {
+        k: self_identification(v, cd, cx, cfg.field.finest_cell, seed=cfg.seed)
+        for k, v in by.items()
+        if k != "fused"
+    }
+    heldout = _heldout_identification(run, cx, by)
+    run.log(
+        f"field: {res.steps} steps in {res.seconds:.0f} s "
+        f"({'converged' if res.converged else 'max_steps reached'}), window loss "
+        + " ".join(f"{w:.4f}" for w in res.window_loss)
     )
     run.log(
         f"field: held-out cosine {res.holdout_cosine:.4f} "
-        f"(p10 {res.holdout_cosine_p10:.4f}) after {len(res.epoch_loss)} epochs"
+        f"(p10 {res.holdout_cosine_p10:.4f}; constant descriptor "
+        f"{res.holdout_cosine_floor:.4f})"
     )
+    run.log(
+        f"field: self-identification of {len(cx)} candidates "
+        f"{100 * selfid['field']:.1f} % (constant descriptor "
+        f"{100 * selfid['constant']:.1f} %)"
+    )
+    if heldout:
+        run.log(
+            f"field: held-out key point -> candidate top-1 over "
+            f"{heldout['queries']} key points: field {100 * heldout['field']:.1f} %, "
+            f"fused {100 * heldout['fused']:.1f} % (constant descriptor "
+            f"{100 * heldout['constant']:.1f} %)"
+        )
     with atomic_path(run.ws.path("field.pt")) as tmp:
         torch.save(
             {
                 "state_dict": net.state_dict(),
-                "box_min": lo,
-                "box_max": hi,
+                "box_min": [float(v) for v in lo],
+                "box_max": [float(v) for v in hi],
                 "descriptor_dim": net.descriptor_dim,
                 "config": dataclasses.asdict(cfg.field),
             },
@@ -338,20 +451,45 @@ def _field(run: _Run) -> dict[str, Any]:
         )
     return {
         "files": ["field.pt"],
+        "steps": res.steps,
+        "converged": res.converged,
+        "distill_seconds": res.seconds,
         "holdout_cosine": res.holdout_cosine,
         "holdout_cosine_p10": res.holdout_cosine_p10,
+        "holdout_cosine_floor": res.holdout_cosine_floor,
+        "key_points": res.n_keypoints,
+        "candidates": len(cx),
+        "self_identification": selfid["field"],
+        "self_identification_floor": selfid["constant"],
+        "heldout_identification": heldout.get("field"),
+        "heldout_identification_fused": heldout.get("fused"),
+        "heldout_identification_floor": heldout.get("constant"),
         "grid_params": net.num_grid_params,
-        "epoch_loss": list(res.epoch_loss),
+        "window_loss": list(res.window_loss),
     }
 
 
 def load_field(ws: Workspace) -> DescriptorField:
-    """The distilled descriptor field of a workspace, ready for evaluation."""
+    """The distilled descriptor field of a workspace, ready for evaluation.
+
+    ``field.pt`` is read with ``weights_only=True``: plain tensors, lists and
+    numbers only, so a crafted file cannot run code when a workspace is exported.
+    """
+    import pickle
+
     ws.stage_record("field")
-    blob = torch.load(ws.path("field.pt"), weights_only=False)
+    path = ws.path("field.pt")
+    try:
+        blob = torch.load(path, weights_only=True)
+    except pickle.UnpicklingError as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ValueError(
+            f"{path} is not a plain-tensor field checkpoint (it holds pickled "
+            f"objects: {first[:160]}); re-run the field stage (splatloc-train)"
+        ) from None
     net = DescriptorField(
-        blob["box_min"],
-        blob["box_max"],
+        np.asarray(blob["box_min"], np.float64),
+        np.asarray(blob["box_max"], np.float64),
         blob["descriptor_dim"],
         FieldConfig(**blob["config"]),
     )
