@@ -95,6 +95,9 @@ class TrainConfig:
     fusion: FusionConfig = dataclasses.field(default_factory=FusionConfig)
     field: FieldConfig = dataclasses.field(default_factory=FieldConfig)
     distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
+    identification_separation: float = 0.05
+    """Self-identification leaves out competing candidates closer than this
+    (metres): mm-apart candidates share their fused descriptor."""
     field_probe_frames: int = 6
     """Training frames between keyframes whose key points measure the field's
     held-out identification (0: skip; each costs one ALIKED pass)."""
@@ -152,10 +155,11 @@ class TrainConfig:
 
 
 PRESETS: dict[str, TrainConfig] = {
-    # minutes on 2 CPU cores: fewer surface samples and a smaller table
+    # minutes on 2 CPU cores: fewer surface samples; a 3 cm finest cell and a
+    # table sized to the surface (README, "Descriptors")
     "fast": TrainConfig(
         surface_samples=150_000,
-        field=FieldConfig(log2_table_size=17),
+        field=FieldConfig(log2_table_size=None, finest_cell=0.03),
     ),
     "default": TrainConfig(gaussians="fast"),
 }
@@ -213,6 +217,7 @@ def stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
             "landmark_voxel": c.landmark_voxel,
             "landmark_descriptor_k": c.landmark_descriptor_k,
             "field_probe_frames": c.field_probe_frames,
+            "identification_separation": c.identification_separation,
         },
         "gaussians": gauss,
         "gaussian_features": {**gauss, "alpha_features": d["alpha_features"]},
@@ -399,7 +404,8 @@ def _field(run: _Run) -> dict[str, Any]:
     surf = run.ws.load_arrays("surface")
     t = _field_targets(run)
     lo, hi = scene_box(surf["vertices"])
-    net = DescriptorField(lo, hi, s["descriptors"].shape[1], cfg.field, seed=cfg.seed)
+    fcfg = cfg.field.for_surface(run.ws.stage_record("observe")["surface_area_m2"])
+    net = DescriptorField(lo, hi, s["descriptors"].shape[1], fcfg, seed=cfg.seed)
     res = distill(
         net,
         s["points"],
@@ -411,7 +417,7 @@ def _field(run: _Run) -> dict[str, Any]:
     cx, cd = t["cand_xyz"], t["cand_desc"]
     by = {"field": net.predict(cx), "fused": cd, "constant": constant_descriptor(cd)}
     selfid = {
-        k: self_identification(v, cd, cx, cfg.field.finest_cell, seed=cfg.seed)
+        k: self_identification(v, cd, cx, cfg.identification_separation, seed=cfg.seed)
         for k, v in by.items()
         if k != "fused"
     }
@@ -445,7 +451,7 @@ def _field(run: _Run) -> dict[str, Any]:
                 "box_min": [float(v) for v in lo],
                 "box_max": [float(v) for v in hi],
                 "descriptor_dim": net.descriptor_dim,
-                "config": dataclasses.asdict(cfg.field),
+                "config": dataclasses.asdict(fcfg),
             },
             tmp,
         )
@@ -464,6 +470,7 @@ def _field(run: _Run) -> dict[str, Any]:
         "heldout_identification": heldout.get("field"),
         "heldout_identification_fused": heldout.get("fused"),
         "heldout_identification_floor": heldout.get("constant"),
+        "log2_table_size": fcfg.log2_table_size,
         "grid_params": net.num_grid_params,
         "window_loss": list(res.window_loss),
     }
