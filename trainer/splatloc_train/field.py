@@ -49,9 +49,11 @@ class FieldConfig:
     log2_table_size: int | None = 19
     """log2 of the entries per level (T); None sizes the table to the scene's
     fused surface (:meth:`for_surface`)."""
-    table_entries_per_m2: float = 400.0
+    table_entries_per_m2: float = 3200.0
     """With ``log2_table_size`` None: table entries per level per m2 of surface,
-    rounded to a power of two (in [2^12, 2^19])."""
+    rounded to a power of two (in [2^12, 2^19]). On the room (40 m2, 3 cm cells)
+    3200 gives 2^17 and 400 gives 2^14, a decoder graph smaller than 5000 baked
+    fp16 descriptors but a field that self-identifies 95.8 % instead of 98.8 %."""
     base_resolution: int = 16
     """Grid resolution of the coarsest level over the box's longest side."""
     finest_cell: float = 0.06
