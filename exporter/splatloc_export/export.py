@@ -44,8 +44,9 @@ class ExportConfig:
     precision: Literal["fp32", "fp16", "int8"] = "fp16"
     """Storage of baked descriptors."""
     baked_from: Literal["fused", "field", "alpha", "alpha-rendered"] = "fused"
-    """Baked descriptors from the fused feature volume at the landmarks (default:
-    more discriminative), from the distilled field (the paper's decoder), or from
+    """Baked descriptors from the fused feature volume at the landmarks (default: on
+    the room 1.3-2 points more recall than the field, README "Decisions"), from the
+    distilled field (the paper's decoder), or from
     the Gaussians' alpha-blended latents (the LangSplat-style baseline; needs a
     workspace with Gaussians): the landmarks' key Gaussians' own latents ("alpha")
     or the latent maps rendered at the landmarks' spawning keyframes

@@ -274,7 +274,8 @@ class DistillConfig:
     152k vertices about 24,000 steps and 6.2 M point visits):
 
     - loss (1 - cos), optimiser and lr are the reference's; lr 3e-3 took as many
-      steps to the same fit on the room (self-identification 96.9 vs 96.6 %);
+      steps to the same fit on the room (self-identification 96.9 vs 96.6 % with a
+      2^14 table, competitors from 6 cm);
     - batch 1024, not 256: on 2 CPU cores a step of 256 points takes 9 ms and one
       of 1024 takes 23 ms (2^14 table), so per point the larger batch costs 2.5x
       less and the schedule needs 4x fewer steps;

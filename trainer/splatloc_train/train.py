@@ -665,8 +665,7 @@ def fused_descriptors(
     nearest surface samples (about 1 cm apart on the room scene).
 
     These, not the distilled field, are what baked maps store by default: on the
-    tiny scene the query's nearest landmark is the right one for 72 % of keypoints
-    with fused descriptors and for 1-30 % with the field (README, "Descriptors").
+    room they localize 1.3-2 points more test frames (README, "Decisions").
     """
     from scipy.spatial import cKDTree
 
