@@ -302,7 +302,9 @@ class DistillConfig:
     """A window whose mean loss improves by less than this fraction on the one
     before is a plateau."""
     lr_drops: int = 1
-    """Plateaus met with a tenfold lr drop before the next one stops training."""
+    """Plateaus met with a tenfold lr drop before the next one stops training (on
+    the room a second drop ran 250 more steps for the same self-identification,
+    98.8 %)."""
     keypoint_share: float = 0.5
     """Share of each batch drawn from the key points (when given)."""
     betas: tuple[float, float] = (0.9, 0.99)
