@@ -45,8 +45,9 @@ class ExportConfig:
     """Storage of baked descriptors."""
     baked_from: Literal["fused", "field", "alpha", "alpha-rendered"] = "fused"
     """Baked descriptors from the fused feature volume at the landmarks, merged with
-    the workspace's novel views when it has them (default: more discriminative),
-    from the distilled field (the paper's decoder), or from
+    the workspace's novel views when it has them (default: on the room 1.3-2
+    points more recall than the field, README "Decisions"), from the distilled
+    field (the paper's decoder), or from
     the Gaussians' alpha-blended latents (the LangSplat-style baseline; needs a
     workspace with Gaussians): the landmarks' key Gaussians' own latents ("alpha")
     or the latent maps rendered at the landmarks' spawning keyframes
@@ -165,7 +166,9 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
             )
             baked = feats.rendered_at(model, xyz, view, kf["T_wc"], cam)
     if cfg.descriptors in ("decoder", "both"):
-        decoder = DecoderGraph(export_decoder(field), field.descriptor_dim)
+        samples = ws.load_arrays("samples")["points"]
+        on_surface = np.concatenate([samples, xyz.astype(np.float32)])
+        decoder = DecoderGraph(export_decoder(field, on_surface), field.descriptor_dim)
     return MapContents(
         scene=Scene(box_min, box_max),
         landmark_xyz=xyz,
