@@ -151,6 +151,35 @@ def write_results(out: Path, records: list[dict], summary: dict) -> None:
     write_json(out / "summary.json", summary)
 
 
+def localizer_option(text: str) -> tuple[str, object]:
+    """``NAME=VALUE`` of one :class:`LocalizerOptions` field, VALUE parsed as the
+    field's default is typed (``none`` for None)."""
+    import dataclasses
+
+    name, sep, value = text.partition("=")
+    fields = {f.name: f for f in dataclasses.fields(LocalizerOptions)}
+    if not sep or name not in fields:
+        raise argparse.ArgumentTypeError(
+            f"--option needs NAME=VALUE with NAME one of {sorted(fields)}, got {text!r}"
+        )
+    default = fields[name].default
+    if value.lower() == "none":
+        return name, None
+    if isinstance(default, bool):
+        if value.lower() not in ("true", "false"):
+            raise argparse.ArgumentTypeError(f"--option {name} takes true or false")
+        return name, value.lower() == "true"
+    kind = type(default) if default is not None else float
+    if name in ("max_keypoints", "retrieval_top_k", "max_candidates"):
+        kind = int
+    try:
+        return name, kind(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--option {name} takes a {kind.__name__}, got {value!r}"
+        ) from None
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="splatloc-eval",
@@ -166,6 +195,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--video", action="store_true", help="use localize_for_video")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument(
+        "--option",
+        type=localizer_option,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a LocalizerOptions field, e.g. --option pnp_backend=usac_magsac "
+        "--option retrieval_top_k=3 (repeatable)",
+    )
+    p.add_argument(
         "--descriptors",
         choices=["auto", "baked", "decoder"],
         default="auto",
@@ -174,7 +212,9 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     try:
         seq = open_dataset(a.data, a.format)[a.split]
-        opts = LocalizerOptions(threads=a.threads, descriptors=a.descriptors)
+        opts = LocalizerOptions(
+            threads=a.threads, descriptors=a.descriptors, **dict(a.option)
+        )
         loc = Localizer.from_file(a.map, opts)
     except (ValueError, KeyError, FileNotFoundError) as e:
         print(f"splatloc-eval: {e}", file=sys.stderr)

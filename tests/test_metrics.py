@@ -40,3 +40,18 @@ def test_bad_errors_are_refused():
         summarize(np.array([np.nan]), np.array([0.0]))
     with pytest.raises(ValueError, match="no queries"):
         summarize(np.zeros(0), np.zeros(0))
+
+
+def test_eval_option_parses_localizer_fields_by_their_type():
+    import argparse
+
+    from benchmarks.evaluate import localizer_option
+
+    assert localizer_option("retrieval_top_k=3") == ("retrieval_top_k", 3)
+    assert localizer_option("pnp_backend=usac_magsac") == ("pnp_backend", "usac_magsac")
+    assert localizer_option("mutual=true") == ("mutual", True)
+    assert localizer_option("latency_budget_ms=100") == ("latency_budget_ms", 100.0)
+    assert localizer_option("max_candidates=none") == ("max_candidates", None)
+    for bad, msg in (("bogus=1", "NAME one of"), ("min_inliers=x", "takes a int")):
+        with pytest.raises(argparse.ArgumentTypeError, match=msg):
+            localizer_option(bad)
