@@ -65,7 +65,7 @@ class LocalizerOptions:
     Matches go to PnP most similar first, and PROSAC samples those first: views
     far from the mapping path keep 5-10 % inliers among 1500 nearest-neighbour
     matches, too few for 2000 uniform samples (room viewpoint split: 55.3 % at
-    5cm/5deg against MAGSAC's 50.7 %, test split 93.3 % against 89.3 %)."""
+    5cm/5deg against MAGSAC's 50.7 %, test split 93.3 % against 86.7 %)."""
     guided_radius_px: float = 6.0
     """After a first pose with ``min_inliers`` inliers, every keypoint is re-matched
     among the landmarks that project within this radius, and the pose re-estimated

@@ -41,7 +41,8 @@ class NovelViewConfig:
     """Orbits of the camera about the vertical through the point it looks at
     (the median depth of the central ninth of the image); () disables the stage.
     On the room's viewpoint split (seed 0) +-35 deg raised 5cm/5deg from 46.0 to
-    50.7 % and the ordinary test split from 86.0 to 89.3 %."""
+    50.7 % and the ordinary test split from 86.0 to 86.7 % (README, "Decisions");
+    five views (with +-25 deg pitch and 2x closer) did no better."""
     weight: float = 0.5
     """Weight of each virtual view's mean descriptor against the fused one (1)."""
     depth_tolerance: float = 0.05
