@@ -94,6 +94,8 @@ class ViewChangeMeter:
         h = max(1, round(camera.height * width / camera.width))
         self.quads, self.camera, self.rel_tol = quads, camera.scaled(width, h), rel_tol
         train = np.asarray(train_T_wc)[::train_stride]
+        self.T_wc = train
+        """The training poses measured against (every ``train_stride``-th)."""
         self.depth = np.stack([cast(quads, self.camera, T).depth for T in train])
         self.R_cw = np.swapaxes(train[:, :3, :3], 1, 2)
         self.t_cw = -np.einsum("nij,nj->ni", self.R_cw, train[:, :3, 3])

@@ -86,7 +86,6 @@ def viewpoint_poses(
     cfg = cfg or ViewpointConfig()
     if frames < 1:
         raise ValueError(f"frames must be >= 1, got {frames}")
-    keyframes = np.asarray(train_T_wc)[::5]
     # candidates are measured at 40 px wide (4x fewer pixels than meta.json's)
     meter = ViewChangeMeter(scene.quads, camera, train_T_wc, width=40)
     cells = _cells(rng, frames)
@@ -94,7 +93,7 @@ def viewpoint_poses(
     for i in range(frames):
         # a cell the scene cannot produce at all hands the frame to the next one
         for cell in cells[i:] + cells[:i]:
-            T = _draw(scene, meter, keyframes, cell, cfg, rng)
+            T = _draw(scene, meter, cell, cfg, rng)
             if T is not None:
                 out.append(T)
                 break
@@ -107,12 +106,12 @@ def viewpoint_poses(
     return np.stack(out)
 
 
-def _draw(scene, meter, keyframes, cell, cfg, rng) -> np.ndarray | None:
+def _draw(scene, meter, cell, cfg, rng) -> np.ndarray | None:
     """The first of ``cfg.tries`` candidates whose measured change falls in
     ``cell``, else the one nearest to it; None when no candidate was valid."""
     best, best_miss = None, np.inf
     for _ in range(cfg.tries):
-        T = _candidate(scene, meter, keyframes, cell, cfg, rng)
+        T = _candidate(scene, meter, cell, cfg, rng)
         if T is None:
             continue
         m = meter.measure(T)
@@ -126,12 +125,13 @@ def _draw(scene, meter, keyframes, cell, cfg, rng) -> np.ndarray | None:
     return best
 
 
-def _candidate(scene, meter, keyframes, cell, cfg, rng) -> np.ndarray | None:
-    """One random pose for ``cell`` looking at a point keyframe j saw, or None when
-    it is physically invalid (too near or far, in an obstacle, out of the room)."""
+def _candidate(scene, meter, cell, cfg, rng) -> np.ndarray | None:
+    """One random pose for ``cell`` looking at a point training view j saw, or None
+    when it is physically invalid (too near or far, in an obstacle, out of the
+    room)."""
     plan, small = scene.plan, meter.camera
-    j = int(rng.integers(len(keyframes)))
-    T_j, depth = keyframes[j], meter.depth[j]
+    j = int(rng.integers(len(meter.T_wc)))
+    T_j, depth = meter.T_wc[j], meter.depth[j]
     h, w = depth.shape
     u = rng.integers(int(0.2 * w), int(0.8 * w), 8)
     v = rng.integers(int(0.2 * h), int(0.8 * h), 8)
@@ -160,6 +160,8 @@ def _candidate(scene, meter, keyframes, cell, cfg, rng) -> np.ndarray | None:
         np.where(inside, pu, 0).astype(int),
     ]
     sees = inside & (np.abs(zd - cam[:, 2]) < meter.rel_tol * cam[:, 2])
+    if not sees.any():
+        return None
     dists = np.linalg.norm(meter.centres[sees] - X, axis=1)
     ray = T_j[:3, 3] - X
     ray /= np.linalg.norm(ray)
