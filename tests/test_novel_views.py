@@ -57,7 +57,10 @@ def test_virtual_poses_orbit_the_looked_at_point():
         ray = (target - P[:3, 3]) / 3.0
         assert ray @ P[:3, 2] == pytest.approx(1.0)  # the point stays centred
         assert np.degrees(np.arccos(ray @ T[:3, 2])) == pytest.approx(35.0)
-    assert virtual_poses(T, np.zeros((60, 80), np.float32), NovelViewConfig()) == []
+    blank = np.zeros((60, 80), np.float32)
+    assert virtual_poses(T, blank, NovelViewConfig()) == [None, None]
+    down = look_at(np.array([0.0, 0.0, 1.5]), np.array([0.0, 0.0, 0.0]), [0, 1, 0])
+    assert virtual_poses(down, depth, NovelViewConfig()) == [None, None]
 
 
 def test_merge_keeps_unseen_landmarks_and_unit_norm():

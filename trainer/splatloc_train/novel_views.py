@@ -108,13 +108,14 @@ def forward_warp(
 
 def virtual_poses(
     T_wc: np.ndarray, depth: np.ndarray, config: NovelViewConfig
-) -> list[np.ndarray]:
+) -> list[np.ndarray | None]:
     """Cameras orbiting the point the keyframe looks at by each ``yaw_deg``,
-    looking at it; none for a keyframe without valid central depth."""
+    looking at it (None where the orbit is undefined: a keyframe without valid
+    central depth, or one looking straight down or up)."""
     h, w = depth.shape
     centre = depth[h // 3 : 2 * h // 3, w // 3 : 2 * w // 3]
     if not np.any(centre > 0):
-        return []
+        return [None] * len(config.yaw_deg)
     target = T_wc[:3, 3] + float(np.median(centre[centre > 0])) * T_wc[:3, 2]
     out = []
     for yaw in config.yaw_deg:
@@ -123,8 +124,8 @@ def virtual_poses(
         eye = target + R @ (T_wc[:3, 3] - target)
         try:
             out.append(look_at(eye, target, _UP))
-        except ValueError:  # looking straight down or up: no vertical orbit
-            continue
+        except ValueError:
+            out.append(None)
     return out
 
 
@@ -148,6 +149,8 @@ def novel_view_descriptors(
     grow = np.ones((2 * config.hole_margin_px + 1,) * 2, np.uint8)
     for rgb, depth, T_wc, seen in frames:
         for k, T_v in enumerate(virtual_poses(T_wc, depth, config)):
+            if T_v is None:
+                continue
             image, vdepth, hole = forward_warp(rgb, depth, camera, T_wc, T_v)
             ids = seen[
                 visible_landmarks(
