@@ -539,27 +539,38 @@ def _viewpoint_section(results: dict[str, list[dict]]) -> list[str]:
     if not results:
         return []
     names = list(results)
+
+    def pct(r: dict, n_key: str, key: str) -> str:
+        if r["axis"] == "infeasible" or not r[n_key]:
+            return "–"
+        return f"{100 * r[key]:.1f}"
+
     rows = []
     for k, first in enumerate(results[names[0]]):
-        row = {"bin": first["bin"] if first["axis"] != "infeasible" else "infeasible"}
-        row["axis"] = first["axis"]
+        row = {
+            "axis": first["axis"],
+            "bin": first["bin"],
+            "frames": first["frames"],
+            "frames_all": first["frames_all"],
+        }
         for n in names:
             r = results[n][k]
-            row[f"{n}_frames"] = r["frames"]
-            row[f"{n}_recall"] = (
-                "–"
-                if r["axis"] == "infeasible" or not r["frames"]
-                else f"{100 * r['recall']:.1f}"
-            )
+            row[f"{n}_recall"] = pct(r, "frames", "recall")
             row[f"{n}_wrong"] = r["wrong"]
+            row[f"{n}_all"] = pct(r, "frames_all", "recall_all")
         rows.append(row)
     cols = [
         ("axis", "axis", ""),
         ("bin", "bin", ""),
-        ("frames", f"{names[0]}_frames", ""),
+        ("frames", "frames", ""),
+        ("with infeasible", "frames_all", ""),
     ]
     for n in names:
-        cols += [(f"{n} 5cm/5° %", f"{n}_recall", ""), (f"{n} wrong", f"{n}_wrong", "")]
+        cols += [
+            (f"{n} 5cm/5° %", f"{n}_recall", ""),
+            (f"{n} wrong", f"{n}_wrong", ""),
+            (f"{n} % of all", f"{n}_all", ""),
+        ]
     return [
         "## Views the mapping never took",
         "",
@@ -571,7 +582,8 @@ def _viewpoint_section(results: dict[str, list[dict]]) -> list[str]:
         "single training view resolves to within 2x on 30 % of its pixels is "
         "*infeasible* and counted apart, where only wrong poses count. 'frames': "
         "the feasible frames of the bin; 'wrong': accepted poses more than 5 cm "
-        "or 5° off.",
+        "or 5° off; '% of all': recall over every frame of the bin, infeasible "
+        "ones included.",
         "",
         table(rows, cols),
         "",

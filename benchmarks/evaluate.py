@@ -33,6 +33,8 @@ VIEW_COLUMNS = [
     ("correct", "correct", ""),
     ("wrong", "wrong", ""),
     ("5cm/5° %", "recall_pct", ".1f"),
+    ("with infeasible: frames", "frames_all", ""),
+    ("5cm/5° %", "recall_all_pct", ".1f"),
 ]
 """Columns of the viewpoint-bin table (``frames``: feasible frames of the bin)."""
 
@@ -134,7 +136,10 @@ def score_viewpoints(
 
 def format_view_bins(rows: list[dict]) -> str:
     """The viewpoint-bin rows as one Markdown table."""
-    shown = [{**r, "recall_pct": 100 * r["recall"]} for r in rows]
+    shown = [
+        {**r, "recall_pct": 100 * r["recall"], "recall_all_pct": 100 * r["recall_all"]}
+        for r in rows
+    ]
     return table(shown, VIEW_COLUMNS)
 
 

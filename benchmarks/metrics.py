@@ -76,8 +76,9 @@ def view_bins(
 
     Each row: ``axis`` ("scale", "angle" or "infeasible"), ``bin`` label, ``frames``
     (feasible), ``correct``, ``wrong`` (accepted but off by more than the
-    threshold), ``recall`` (correct / frames; NaN for an empty bin) and
-    ``closer``/``farther`` frame counts for the scale rows.
+    threshold), ``recall`` (correct / frames; NaN for an empty bin), the same over
+    every frame of the bin, infeasible ones included (``frames_all``,
+    ``recall_all``), and ``closer``/``farther`` frame counts for the scale rows.
     """
     from splatloc_train.synth.coverage import FEASIBLE_FRACTION
     from splatloc_train.synth.viewpoint import ANGLE_BINS, SCALE_BINS
@@ -97,8 +98,8 @@ def view_bins(
     feasible = (res >= FEASIBLE_FRACTION) & np.isfinite(s) & np.isfinite(a)
     ratio = np.exp2(np.abs(np.where(np.isfinite(s), s, 0.0)))
 
-    def row(axis: str, label: str, m: np.ndarray, **extra) -> dict:
-        n = int(m.sum())
+    def row(axis: str, label: str, m: np.ndarray, every: np.ndarray, **extra) -> dict:
+        n, n_all = int(m.sum()), int(every.sum())
         return {
             "axis": axis,
             "bin": label,
@@ -106,6 +107,10 @@ def view_bins(
             "correct": int((correct & m).sum()),
             "wrong": int((wrong & m).sum()),
             "recall": float((correct & m).sum() / n) if n else float("nan"),
+            "frames_all": n_all,
+            "recall_all": float((correct & every).sum() / n_all)
+            if n_all
+            else float("nan"),
             **extra,
         }
 
@@ -115,8 +120,9 @@ def view_bins(
         ("angle", a, ANGLE_BINS, "°"),
     ):
         for lo, hi in pairwise((*edges, np.inf)):
-            m = feasible & (value >= lo) & (value < hi)
-            if not np.isfinite(hi) and not m.any():
+            every = (value >= lo) & (value < hi) & np.isfinite(s) & np.isfinite(a)
+            m = feasible & every
+            if not np.isfinite(hi) and not every.any():
                 continue
             label = f"{lo:g}-{hi:g}{unit}" if np.isfinite(hi) else f">{lo:g}{unit}"
             extra = {}
@@ -125,6 +131,6 @@ def view_bins(
                     "closer": int((m & (s > 0)).sum()),
                     "farther": int((m & (s < 0)).sum()),
                 }
-            rows.append(row(axis, label, m, **extra))
-    rows.append(row("infeasible", "infeasible", ~feasible))
+            rows.append(row(axis, label, m, every, **extra))
+    rows.append(row("infeasible", "infeasible", ~feasible, ~feasible))
     return rows

@@ -170,9 +170,10 @@ def table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
 def plot_view_bins(results: dict[str, list[dict]], path: Path) -> None:
     """Recall at 5cm/5deg per scale bin and per angle bin, one bar per method
     (``results``: method -> :func:`~.metrics.view_bins` rows); frame counts under
-    the bins, and the infeasible frames' wrong poses in the legend."""
+    the bins (feasible frames), and the infeasible frames' wrong poses in the
+    legend."""
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), dpi=110, sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.0), dpi=110, sharey=True)
     width = 0.8 / max(1, len(results))
     for ax, axis, title in (
         (axes[0], "scale", "scale ratio to the best training view"),
@@ -192,12 +193,18 @@ def plot_view_bins(results: dict[str, list[dict]], path: Path) -> None:
             vals = [100 * r["recall"] if r["frames"] else 0.0 for r in sel]
             ax.bar(x, vals, width, label=tag if axis == "scale" else None)
         ax.set_xticks(np.arange(len(labels or [])), labels or [], fontsize=8)
-        ax.axhline(90, color="k", lw=0.6, ls="--")
+        ax.axhline(
+            90,
+            color="k",
+            lw=0.6,
+            ls="--",
+            label="target 90 %" if axis == "scale" else None,
+        )
         ax.set_title(title, fontsize=10)
         ax.set_ylim(0, 100)
         ax.grid(alpha=0.3, axis="y")
     axes[0].set_ylabel("localized within 5 cm / 5° (%)")
-    axes[0].legend(fontsize=7, loc="lower left")
-    fig.tight_layout()
+    fig.legend(loc="upper center", ncol=len(results) + 1, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 0.92))
     fig.savefig(path)
     plt.close(fig)
