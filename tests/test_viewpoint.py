@@ -131,3 +131,22 @@ def test_score_viewpoints_reads_the_generators_meta(tmp_path):
     assert rows[0]["bin"] == "1-1.5x" and rows[0]["correct"] == 1
     assert rows[-1]["frames"] == 1  # the frame that saw nothing is infeasible
     assert records[0]["scale_log2"] == pytest.approx(0.1)
+
+
+def test_report_section_and_plot_show_every_method(tmp_path):
+    from benchmarks.demo import _viewpoint_section
+    from benchmarks.report import plot_view_bins
+
+    t = np.array([0.01, inf, 0.01])
+    r = np.array([0.5, inf, 0.5])
+    s = np.log2([1.2, 2.5, 3.5])
+    a = np.array([5.0, 20.0, 35.0])
+    res = np.array([0.9, 0.5, 0.1])
+    results = {"ours": view_bins(t, r, s, a, res), "SIFT": view_bins(t, r, s, a, res)}
+    text = "\n".join(_viewpoint_section(results))
+    assert "| scale | 1-1.5x | 1 | 1 | 100.0 | 0 | 100.0 |" in text
+    assert "ours 5cm/5° %" in text and "SIFT wrong" in text
+    assert "| scale | 3-4x | 0 | 1 | – | 0 | 100.0 |" in text  # infeasible, shown
+    plot_view_bins(results, tmp_path / "bins.png")
+    assert (tmp_path / "bins.png").stat().st_size > 10_000
+    assert _viewpoint_section({}) == []
