@@ -150,3 +150,28 @@ def test_report_section_and_plot_show_every_method(tmp_path):
     plot_view_bins(results, tmp_path / "bins.png")
     assert (tmp_path / "bins.png").stat().st_size > 10_000
     assert _viewpoint_section({}) == []
+
+
+def test_cli_writes_a_test_only_viewpoint_split(tmp_path, capsys):
+    from splatloc_train.data import open_dataset
+    from splatloc_train.synth.cli import main
+
+    out = tmp_path / "vp"
+    args = ["--preset", "tiny", "--overlap", "viewpoint", "--test-only", "--quiet"]
+    assert main([str(out), *args]) == 0
+    assert "frames per sequence: test 20" in capsys.readouterr().out
+    ds = open_dataset(out)
+    assert set(ds.splits) == {"test"} and not (out / "Sequence_1").exists()
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["overlap"] == "viewpoint" and len(meta["test_angle_deg"]) == 20
+
+
+def test_viewpoint_poses_refuse_no_frames():
+    from splatloc_train.synth.viewpoint import viewpoint_poses
+
+    ref = build("tiny", 0, with_coverage=False)
+    with pytest.raises(ValueError, match="frames must be >= 1"):
+        viewpoint_poses(
+            ref.scene, ref.splits["train"].camera, ref.splits["train"].T_wc, 0,
+            np.random.default_rng(0),
+        )  # fmt: skip
