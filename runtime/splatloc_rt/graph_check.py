@@ -52,10 +52,18 @@ _OPS = (
 ALLOWED_OPS = frozenset(_OPS.split())
 """The union of the ops in our exported extractor and decoder graphs."""
 
-_FLOAT, _UINT8, _INT32, _INT64, _BOOL = 1, 2, 6, 7, 9
-_ITEMSIZE = {_FLOAT: 4, _UINT8: 1, _INT32: 4, _INT64: 8, _BOOL: 1}
-"""Tensor element types allowed in initializers, attributes and Cast targets."""
-_NUMPY = {_FLOAT: "<f4", _UINT8: "u1", _INT32: "<i4", _INT64: "<i8", _BOOL: "u1"}
+_FLOAT, _UINT8, _INT32, _INT64, _BOOL, _FLOAT16 = 1, 2, 6, 7, 9, 10
+_ITEMSIZE = {_FLOAT: 4, _UINT8: 1, _INT32: 4, _INT64: 8, _BOOL: 1, _FLOAT16: 2}
+"""Tensor element types allowed in initializers, attributes and Cast targets
+(float16: the decoder's table and MLP weights, cast to float32 in the graph)."""
+_NUMPY = {
+    _FLOAT: "<f4",
+    _UINT8: "u1",
+    _INT32: "<i4",
+    _INT64: "<i8",
+    _BOOL: "u1",
+    _FLOAT16: "<f2",
+}
 _SIZE_INPUTS = {"Expand": (1,), "Pad": (1,), "Resize": (2, 3)}
 """Inputs whose values set an output size: they must be constant (Resize's scales
 absent), except Expand's shape, which our graphs compute."""
