@@ -55,14 +55,14 @@ class Variant:
     """Gaussian preset trained into the workspace (``--gaussians`` rows only)."""
     landmark_score: str = "spawn"
     """``Sig`` of the saliency: the spawn pixel's score or the learned one."""
-    novel_views: bool = True
+    novel_views: bool = False
     """Merge descriptors of virtual views into the landmarks' (stage novel_views)."""
 
     @property
     def ws_key(self) -> str:
         key = f"{self.selection}_{self.landmarks or 'default'}"
-        if not self.novel_views:
-            key += "_no-novel-views"
+        if self.novel_views:
+            key += "_novel-views"
         if self.extractor != "aliked-n16":
             key += f"_{self.extractor}"
         if self.gaussians is not None:
@@ -73,14 +73,12 @@ class Variant:
 ALL = 10**9
 
 VARIANTS_FULL = (
+    Variant("SplatLoc-rt (ours)", "saliency landmarks, fused descriptors, fp16"),
     Variant(
-        "SplatLoc-rt (ours)",
-        "saliency landmarks, fused descriptors merged with novel views', fp16",
-    ),
-    Variant(
-        "ours, no novel views",
-        "as ours, fused descriptors only (the keyframes' own viewpoints)",
-        novel_views=False,
+        "ours, novel views",
+        "as ours, descriptors merged with those of the keyframes re-rendered 35° "
+        "to either side (splatloc-train --novel-views)",
+        novel_views=True,
     ),
     Variant("ours, int8", "as ours, descriptors int8 + scale", precision="int8"),
     Variant(
@@ -165,13 +163,13 @@ VARIANTS_QUICK = tuple(
     if v.name
     in (
         "SplatLoc-rt (ours)",
-        "ours, no novel views",
+        "ours, novel views",
         "stored descriptors",
         "saliency 1000",
         "uniform 1000",
     )
 )
-VIEWPOINT_ROWS = ("SplatLoc-rt (ours)", "ours, no novel views")
+VIEWPOINT_ROWS = ("SplatLoc-rt (ours)", "ours, novel views")
 """Rows also evaluated on the viewpoint split (beside the SIFT baseline)."""
 
 
@@ -207,7 +205,7 @@ def step_viewpoint_scene(out: Path, preset: str, seed: int) -> Path:
 
 
 def train_config(preset: str, v: Variant | None = None):
-    from splatloc_train.novel_views import NovelViewConfig
+    from splatloc_train.novel_views import NOVEL_VIEW_YAWS, NovelViewConfig
     from splatloc_train.train import PRESETS
 
     cfg = PRESETS["fast"]
@@ -230,8 +228,10 @@ def train_config(preset: str, v: Variant | None = None):
             gaussians=v.gaussians,
             landmark_score=v.landmark_score,
         )
-        if not v.novel_views:
-            cfg = dataclasses.replace(cfg, novel_views=NovelViewConfig(yaw_deg=()))
+        if v.novel_views:
+            cfg = dataclasses.replace(
+                cfg, novel_views=NovelViewConfig(yaw_deg=NOVEL_VIEW_YAWS)
+            )
     return cfg
 
 

@@ -9,6 +9,7 @@ import torch
 from splatloc_rt.camera import Camera
 from splatloc_rt.geometry import look_at
 from splatloc_train.novel_views import (
+    NOVEL_VIEW_YAWS,
     NovelViewConfig,
     forward_warp,
     merge_descriptors,
@@ -58,9 +59,11 @@ def test_virtual_poses_orbit_the_looked_at_point():
         assert ray @ P[:3, 2] == pytest.approx(1.0)  # the point stays centred
         assert np.degrees(np.arccos(ray @ T[:3, 2])) == pytest.approx(35.0)
     blank = np.zeros((60, 80), np.float32)
-    assert virtual_poses(T, blank, NovelViewConfig()) == [None, None]
+    on = NovelViewConfig(yaw_deg=NOVEL_VIEW_YAWS)
+    assert virtual_poses(T, blank, on) == [None, None]
     down = look_at(np.array([0.0, 0.0, 1.5]), np.array([0.0, 0.0, 0.0]), [0, 1, 0])
-    assert virtual_poses(down, depth, NovelViewConfig()) == [None, None]
+    assert virtual_poses(down, depth, on) == [None, None]
+    assert virtual_poses(T, depth, NovelViewConfig()) == []  # the default: off
 
 
 def test_merge_keeps_unseen_landmarks_and_unit_norm():

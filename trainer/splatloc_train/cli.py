@@ -9,6 +9,7 @@ import time
 
 from .data import open_dataset
 from .gaussians.train import PRESETS as GAUSSIAN_PRESETS
+from .novel_views import NOVEL_VIEW_YAWS, NovelViewConfig
 from .train import PRESETS, TrainConfig, train
 
 
@@ -83,6 +84,10 @@ def _config(a: argparse.Namespace) -> TrainConfig:
         )
     if a.landmark_score:
         cfg = dataclasses.replace(cfg, landmark_score=a.landmark_score)
+    if a.novel_views:
+        cfg = dataclasses.replace(
+            cfg, novel_views=NovelViewConfig(yaw_deg=NOVEL_VIEW_YAWS)
+        )
     return cfg
 
 
@@ -115,6 +120,12 @@ def main(argv: list[str] | None = None) -> int:
         choices=["spawn", "learned"],
         default=None,
         help="Sig from the spawning pixel's score or the Gaussians' learned score",
+    )
+    p.add_argument(
+        "--novel-views",
+        action="store_true",
+        help="merge descriptors of the keyframes re-rendered 35 deg to either side "
+        "into the landmarks' (stage novel_views; measured, not the default: README)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     a = p.parse_args(argv)

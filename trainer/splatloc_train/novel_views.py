@@ -1,18 +1,20 @@
-"""Landmark descriptors from views the mapping never took.
+"""Landmark descriptors from views the mapping never took (opt-in).
 
 ALIKED is neither viewpoint- nor scale-invariant, and the fused descriptor of a
 landmark is the mean over the keyframes' own viewpoints: a query 30-45 degrees off
-every keyframe matches it poorly. Each keyframe's RGB-D is therefore re-rendered
-from virtual cameras orbiting the point it looks at (by default 35 degrees to either
-side), ALIKED runs on those renders, and the descriptors sampled at the landmarks
-each render sees are merged into the landmark's descriptor (a view-synthesis use of
-the map that the SplatLoc paper does not make; viewpoint.md, mechanism 3).
+every keyframe matches it poorly. Each keyframe's RGB-D can therefore be re-rendered
+from virtual cameras orbiting the point it looks at (``NOVEL_VIEW_YAWS``: 35 degrees
+to either side), ALIKED runs on those renders, and the descriptors sampled at the
+landmarks each render sees are merged into the landmark's descriptor (a
+view-synthesis use of the map that the SplatLoc paper does not make).
 
-The render is a z-buffered forward warp of the keyframe's pixels, each splatted as a
-square as large as its magnification, with the disocclusion holes inpainted; a
-landmark next to a hole is not sampled. This is a simplification of rendering the
-Gaussian map (which needs its 15-minute training): it cannot fill what the keyframe
-did not see, and a warp of one keyframe cannot add detail it did not resolve.
+Off by default (:class:`NovelViewConfig`): measured, it stopped paying once PnP
+sampled the most similar matches first. The render is a z-buffered forward warp of
+the keyframe's pixels, each splatted as a square as large as its magnification,
+with the disocclusion holes inpainted; a landmark next to a hole is not sampled.
+This is a simplification of rendering the Gaussian map (which needs its 15-minute
+training): it cannot fill what the keyframe did not see, and a warp of one keyframe
+cannot add detail it did not resolve.
 """
 
 from __future__ import annotations
@@ -31,18 +33,21 @@ from splatloc_rt.geometry import look_at
 from .keyframes import visible_landmarks
 
 _UP = np.array([0.0, 0.0, 1.0])
+NOVEL_VIEW_YAWS = (35.0, -35.0)
+"""The measured setting (``splatloc-train --novel-views``): 35 degrees either side."""
 
 
 @dataclass(frozen=True)
 class NovelViewConfig:
     """Which virtual views each keyframe is rendered from, and how they merge."""
 
-    yaw_deg: tuple[float, ...] = (35.0, -35.0)
+    yaw_deg: tuple[float, ...] = ()
     """Orbits of the camera about the vertical through the point it looks at
-    (the median depth of the central ninth of the image); () disables the stage.
-    On the room's viewpoint split (seed 0) +-35 deg raised 5cm/5deg from 46.0 to
-    50.7 % and the ordinary test split from 86.0 to 86.7 % (README, "Decisions");
-    five views (with +-25 deg pitch and 2x closer) did no better."""
+    (the median depth of the central ninth of the image); () skips the stage, the
+    default: with PROSAC and 6 retrieved keyframes ``NOVEL_VIEW_YAWS`` no longer
+    pays (README, "Decisions": room test split 98.0 -> 96.0 %, viewpoint split
+    60.7 -> 58.7 % at 5cm/5deg, 45.3 -> 48.0 % at 1cm/1deg). Under MAGSAC with 3
+    keyframes they had raised the viewpoint split from 46.0 to 50.7 %."""
     weight: float = 0.5
     """Weight of each virtual view's mean descriptor against the fused one (1)."""
     depth_tolerance: float = 0.05

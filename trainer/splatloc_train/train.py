@@ -14,9 +14,9 @@ re-run skips finished stages and redoes changed ones and everything after them):
 5. ``landmarks`` — saliency of the key points over the keyframes, greedy selection.
 6. ``keyframes`` — retrieval codebook, a global descriptor per keyframe, and the
    landmarks each keyframe sees.
-7. ``novel_views`` — each keyframe re-rendered from virtual cameras 35 degrees to
-   either side; descriptors the renders give the landmarks are merged into theirs
-   (:mod:`.novel_views`), so views the mapping never took still match.
+7. ``novel_views`` — (opt-in) each keyframe re-rendered from virtual cameras 35
+   degrees to either side; descriptors the renders give the landmarks are merged
+   into theirs (:mod:`.novel_views`).
 
 The significance term ``Sig`` is the extractor's score at the spawning pixel (what
 the official code uses at test time) unless ``landmark_score="learned"``.
@@ -121,8 +121,8 @@ class TrainConfig:
     what the official code uses at test time) or "learned" (the Gaussians' learned
     landmark score; needs ``gaussians``)."""
     novel_views: NovelViewConfig = dataclasses.field(default_factory=NovelViewConfig)
-    """Virtual views whose descriptors are merged into the landmarks' (an empty
-    ``yaw_deg`` skips the stage)."""
+    """Virtual views whose descriptors are merged into the landmarks' (the default,
+    an empty ``yaw_deg``, skips the stage)."""
     landmark_selection: str = "saliency"
     """"saliency": SplatLoc's greedy spread by saliency (Algorithm 1); "uniform": a
     seeded random subset of the candidates (the paper's ablation baseline)."""
