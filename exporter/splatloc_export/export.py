@@ -45,8 +45,8 @@ class ExportConfig:
     """Storage of baked descriptors."""
     baked_from: Literal["fused", "field", "alpha", "alpha-rendered"] = "fused"
     """Baked descriptors from the fused feature volume at the landmarks, merged with
-    the workspace's novel views when it has them (default: on the room 1.3-2
-    points more recall than the field, README "Decisions"), from the distilled
+    the workspace's novel views when it has them (default: on the room 98.0 %
+    against the field's 88.7 % at 5cm/5deg, README "Decisions"), from the distilled
     field (the paper's decoder), or from
     the Gaussians' alpha-blended latents (the LangSplat-style baseline; needs a
     workspace with Gaussians): the landmarks' key Gaussians' own latents ("alpha")

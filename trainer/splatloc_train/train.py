@@ -674,7 +674,7 @@ def fused_descriptors(
     nearest surface samples (about 1 cm apart on the room scene).
 
     These, not the distilled field, are what baked maps store by default: on the
-    room they localize 1.3-2 points more test frames (README, "Decisions").
+    room they localize 9-10 points more test frames (README, "Decisions").
     """
     from scipy.spatial import cKDTree
 
