@@ -644,7 +644,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="the tiny scene and four variants (about 3 minutes)",
+        help="the tiny scene and five variants (about 4 minutes)",
     )
     p.add_argument(
         "--gaussians",
