@@ -9,6 +9,7 @@ dropped: a failure counts as an infinite error in medians and recalls.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -158,25 +159,23 @@ def write_results(out: Path, records: list[dict], summary: dict) -> None:
 
 def localizer_option(text: str) -> tuple[str, object]:
     """``NAME=VALUE`` of one :class:`LocalizerOptions` field, VALUE parsed as the
-    field's default is typed (``none`` for None)."""
-    import dataclasses
-
+    field is annotated (``none`` for None)."""
     name, sep, value = text.partition("=")
     fields = {f.name: f for f in dataclasses.fields(LocalizerOptions)}
     if not sep or name not in fields:
         raise argparse.ArgumentTypeError(
             f"--option needs NAME=VALUE with NAME one of {sorted(fields)}, got {text!r}"
         )
-    default = fields[name].default
     if value.lower() == "none":
         return name, None
-    if isinstance(default, bool):
+    # the annotation names the type: "int | None", "float", "bool", "str" ...
+    kind = {"int": int, "float": float, "bool": bool, "str": str}[
+        str(fields[name].type).split(" | ")[0]
+    ]
+    if kind is bool:
         if value.lower() not in ("true", "false"):
             raise argparse.ArgumentTypeError(f"--option {name} takes true or false")
         return name, value.lower() == "true"
-    kind = type(default) if default is not None else float
-    if name in ("max_keypoints", "retrieval_top_k", "max_candidates"):
-        kind = int
     try:
         return name, kind(value)
     except ValueError:

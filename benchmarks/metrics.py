@@ -80,6 +80,8 @@ def view_bins(
     every frame of the bin, infeasible ones included (``frames_all``,
     ``recall_all``), and ``closer``/``farther`` frame counts for the scale rows.
     """
+    # deferred: the generator package brings numba and scipy into an evaluation
+    # process (378 modules) for three constants; only scored runs pay for it
     from splatloc_train.synth.coverage import FEASIBLE_FRACTION
     from splatloc_train.synth.viewpoint import ANGLE_BINS, SCALE_BINS
 

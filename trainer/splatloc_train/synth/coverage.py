@@ -106,6 +106,22 @@ class ViewChangeMeter:
         rows = np.array([self.measure(T) for T in test_T_wc]).reshape(-1, 4)
         return ViewChange(*(rows[:, k].copy() for k in range(4)))
 
+    def seen(self, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Depth (views, points) of world points (P, 3) in every training view, and
+        whether the view sees them (inside, in front, depth agreeing to
+        ``rel_tol``)."""
+        small = self.camera
+        cam = np.einsum("nij,mj->nmi", self.R_cw, world) + self.t_cw[:, None]
+        z = cam[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.rint(small.fx * cam[..., 0] / z + small.cx)
+            v = np.rint(small.fy * cam[..., 1] / z + small.cy)
+        ok = (z > 0) & (u >= 0) & (u < small.width) & (v >= 0) & (v < small.height)
+        ui = np.where(ok, u, 0).astype(np.intp)
+        vi = np.where(ok, v, 0).astype(np.intp)
+        zd = self.depth[np.arange(len(self.depth))[:, None], vi, ui]
+        return z, ok & (zd > 0) & (np.abs(zd - z) < self.rel_tol * z)
+
     def measure(self, T_wc: np.ndarray) -> tuple[float, float, float, float]:
         """(coverage, resolved, scale_log2, angle_deg) of one test pose (see
         :class:`ViewChange`). Per test pixel the best training view is the one that
@@ -117,16 +133,7 @@ class ViewChangeMeter:
         if len(pts) == 0:
             return 0.0, 0.0, float("nan"), float("nan")
         world = pts @ T[:3, :3].T + T[:3, 3]
-        cam = np.einsum("nij,mj->nmi", self.R_cw, world) + self.t_cw[:, None]
-        z = cam[..., 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.rint(small.fx * cam[..., 0] / z + small.cx)
-            v = np.rint(small.fy * cam[..., 1] / z + small.cy)
-        ok = (z > 0) & (u >= 0) & (u < small.width) & (v >= 0) & (v < small.height)
-        ui = np.where(ok, u, 0).astype(np.intp)
-        vi = np.where(ok, v, 0).astype(np.intp)
-        zd = self.depth[np.arange(len(self.depth))[:, None], vi, ui]
-        seen = ok & (zd > 0) & (np.abs(zd - z) < self.rel_tol * z)
+        z, seen = self.seen(world)
         has = seen.any(axis=0)
         if not has.any():
             return 0.0, 0.0, float("nan"), float("nan")

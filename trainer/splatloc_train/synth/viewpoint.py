@@ -149,17 +149,7 @@ def _candidate(scene, meter, cell, cfg, rng) -> np.ndarray | None:
     X = T_j[:3, :3] @ small.backproject(uv, z[pick : pick + 1])[0] + T_j[:3, 3]
     # distance to the point from the nearest (closer cells) or farthest (farther
     # cells) keyframe that sees it: the measured scale is against the best view
-    cam = np.einsum("nij,j->ni", meter.R_cw, X) + meter.t_cw
-    with np.errstate(divide="ignore", invalid="ignore"):
-        pu = np.rint(small.fx * cam[:, 0] / cam[:, 2] + small.cx)
-        pv = np.rint(small.fy * cam[:, 1] / cam[:, 2] + small.cy)
-    inside = (cam[:, 2] > 0) & (pu >= 0) & (pu < w) & (pv >= 0) & (pv < h)
-    zd = meter.depth[
-        np.arange(len(cam)),
-        np.where(inside, pv, 0).astype(int),
-        np.where(inside, pu, 0).astype(int),
-    ]
-    sees = inside & (np.abs(zd - cam[:, 2]) < meter.rel_tol * cam[:, 2])
+    sees = meter.seen(X[None])[1][:, 0]
     if not sees.any():
         return None
     dists = np.linalg.norm(meter.centres[sees] - X, axis=1)
