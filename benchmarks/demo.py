@@ -171,6 +171,11 @@ VARIANTS_QUICK = tuple(
 )
 VIEWPOINT_ROWS = ("SplatLoc-rt (ours)", "ours, novel views")
 """Rows also evaluated on the viewpoint split (beside the SIFT baseline)."""
+VIEWPOINT_ABLATIONS = {
+    "ours, no zoom": ("query_warps=90:1,-90:1,45:1,-45:1",),
+    "ours, no warps": ("query_warps=",),
+}
+"""The main map on the viewpoint split with these LocalizerOptions (NAME=VALUE)."""
 
 
 def log(msg: str) -> None:
@@ -315,8 +320,11 @@ def step_export(out: Path, spaces: dict[str, Path], variants) -> dict[str, Path]
     return maps
 
 
-def run_eval(map_path: Path, data: Path, dest: Path, descriptors: str) -> dict:
-    """Evaluate in a fresh process: its peak RSS is the torch-free runtime's."""
+def run_eval(
+    map_path: Path, data: Path, dest: Path, descriptors: str, options=()
+) -> dict:
+    """Evaluate in a fresh process: its peak RSS is the torch-free runtime's.
+    ``options``: ``NAME=VALUE`` LocalizerOptions fields (``splatloc-eval --option``)."""
     cmd = [
         sys.executable,
         "-m",
@@ -327,6 +335,7 @@ def run_eval(map_path: Path, data: Path, dest: Path, descriptors: str) -> dict:
         str(dest),
         "--descriptors",
         descriptors,
+        *(f"--option={o}" for o in options),
     ]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     return json.loads((dest / "summary.json").read_text())
@@ -691,6 +700,13 @@ def main(argv: list[str] | None = None) -> int:
         s = run_eval(maps[v.name], vp_data, dest, v.runtime_descriptors)
         viewpoint[v.name] = s["view_bins"]
         vp_summary[v.name] = s
+    for name, options in VIEWPOINT_ABLATIONS.items():
+        log(f"evaluating {name} on the viewpoint split ...")
+        dest = out / "eval_viewpoint" / name.replace(" ", "_").replace(",", "")
+        v = variants[0]
+        s = run_eval(maps[v.name], vp_data, dest, v.runtime_descriptors, options)
+        viewpoint[name] = s["view_bins"]
+        vp_summary[name] = s
     log("evaluating the classical SIFT baseline on the viewpoint split ...")
     sift_vp = run_sift_eval(vp_data, out / "eval_viewpoint" / "sift", data)
     if sift_vp is not None:

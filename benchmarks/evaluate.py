@@ -72,6 +72,7 @@ def evaluate_sequence(
             "retrieved": list(res.retrieved),
             "used_prior": res.used_prior,
             "degraded": res.degraded,
+            "query_warp": list(res.query_warp),
             "timings_ms": res.timings_ms,
             "t_err_m": float("inf"),
             "r_err_deg": float("inf"),
@@ -169,9 +170,17 @@ def localizer_option(text: str) -> tuple[str, object]:
     if value.lower() == "none":
         return name, None
     # the annotation names the type: "int | None", "float", "bool", "str" ...
-    kind = {"int": int, "float": float, "bool": bool, "str": str}[
-        str(fields[name].type).split(" | ")[0]
-    ]
+    annotation = str(fields[name].type).split(" | ")[0]
+    if annotation == "tuple[tuple[float, float], ...]":  # "A:S,A:S"; empty for ()
+        try:
+            pairs = [v.split(":") for v in value.split(",") if v.strip()]
+            return name, tuple((float(a), float(s)) for a, s in pairs)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"--option {name} takes ANGLE:SCALE pairs separated by commas "
+                f"(e.g. 90:1,0:0.5; empty for none), got {value!r}"
+            ) from None
+    kind = {"int": int, "float": float, "bool": bool, "str": str}[annotation]
     if kind is bool:
         if value.lower() not in ("true", "false"):
             raise argparse.ArgumentTypeError(f"--option {name} takes true or false")
@@ -205,7 +214,8 @@ def main(argv: list[str] | None = None) -> int:
         default=[],
         metavar="NAME=VALUE",
         help="a LocalizerOptions field, e.g. --option pnp_backend=usac_magsac "
-        "--option retrieval_top_k=3 (repeatable)",
+        "--option retrieval_top_k=3 --option query_warps=90:1,0:0.5 (pairs "
+        "ANGLE:SCALE, empty for none; repeatable)",
     )
     p.add_argument(
         "--descriptors",

@@ -3,8 +3,9 @@
 Per frame: validate -> extract (the map's ONNX extractor) -> retrieve keyframes (VLAD
 over the query's descriptors) -> cull landmarks (the retrieved keyframes' visibility
 lists, or the prior pose in video mode) -> descriptors of the candidates (baked, or the
-ONNX decoder behind a cache) -> mutual-NN + ratio matching -> RANSAC PnP + LM ->
-accept or reject. The result carries per-stage timings and, on failure, the reason.
+ONNX decoder behind a cache) -> nearest-neighbour matching -> PROSAC PnP + LM ->
+guided re-matching -> accept or reject; a rejected query is tried again turned
+in-plane. The result carries per-stage timings and, on failure, the reason.
 
 Errors: ``ValueError`` for bad input (image, camera, timestamp), ``MapFormatError``
 (a ValueError) for a bad map, including an embedded graph that fails or breaks its
@@ -29,13 +30,14 @@ from .camera import Camera
 from .cull import in_frustum, limit, visible_from_keyframes
 from .decode import DescriptorSource
 from .extract import Extractor, Features, check_rgb
-from .geometry import matrix_to_quat_wxyz
+from .geometry import matrix_to_quat_wxyz, pose_error
 from .graph_check import check_decoder
 from .mapfile import MapFile
 from .match import match_descriptors, match_guided
 from .memory import resident_bytes
 from .pnp import PnPOptions, estimate_pose, rejection_reason
 from .retrieval import rank, vlad
+from .warp import extract_warped
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,26 @@ class LocalizerOptions:
     keeps many matches, so right poses on the room scene have 0.12-0.6)."""
     max_reprojection_error_px: float = 2.5
     """Largest mean inlier reprojection error to accept a pose."""
+    query_warps: tuple[tuple[float, float], ...] = (
+        (90.0, 1.0),
+        (-90.0, 1.0),
+        (45.0, 1.0),
+        (-45.0, 1.0),
+        (0.0, 0.5),
+    )
+    """(angle_deg, scale) warps of a query the unwarped attempt rejects: each turns
+    it in-plane (counter-clockwise, about the image centre) and scales it (< 1: zoom
+    out) before extraction (:mod:`splatloc_rt.warp`); the accepted pose with most
+    inliers wins, rival poses elsewhere reject the frame as ambiguous; () disables.
+    ALIKED descriptors are neither rotation- nor scale-invariant: a phone in
+    portrait or a steep look down at a wall sees the mapped textures turned, and a
+    view 3x closer than the mapping sees them at a scale the extractor's two
+    pyramid levels do not reach. On the room's viewpoint split the turns take
+    5cm/5deg from 60.7 to 65.3 % and the zoom to 71.3 %, 0 wrong poses (README,
+    "Decisions"). Each warp costs one extraction, paid only by frames the first
+    attempt rejects; flat (blank) frames are not retried, nor video frames
+    localized from a prior; with ``latency_budget_ms`` set, no warp starts once the
+    frame has spent it."""
     threads: int = 2
     """Threads for onnxruntime (intra-op) and OpenCV."""
     memory_arena: bool = True
@@ -113,6 +135,23 @@ class LocalizerOptions:
                 raise ValueError(f"LocalizerOptions.{name} must be >= 1")
         if not 0 <= self.min_inlier_ratio <= 1:
             raise ValueError("LocalizerOptions.min_inlier_ratio must be in [0, 1]")
+        warps = self.query_warps
+        if not isinstance(warps, tuple) or not all(
+            isinstance(w, tuple)
+            and len(w) == 2
+            and all(isinstance(v, int | float) and math.isfinite(v) for v in w)
+            and -180 < w[0] <= 180
+            and 0.25 <= w[1] <= 1
+            and w != (0, 1)
+            for w in warps
+        ):
+            raise ValueError(
+                "LocalizerOptions.query_warps must be a tuple of (angle_deg, scale) "
+                "pairs with angle in (-180, 180] and scale in [0.25, 1], not (0, 1) "
+                f"(the unwarped attempt), got {warps!r}"
+            )
+        if len(set(warps)) != len(warps):
+            raise ValueError(f"LocalizerOptions.query_warps repeats a warp: {warps!r}")
         if not self.ransac_threshold_px > 0:
             raise ValueError("LocalizerOptions.ransac_threshold_px must be > 0")
         for name in ("latency_budget_ms", "memory_budget_mb"):
@@ -146,6 +185,9 @@ class LocalizeResult:
     """True when budgets cut keypoints/candidates for this frame."""
     inliers: np.ndarray | None = field(default=None, repr=False)
     """(num_matches, 4) float32 rows (u, v, landmark id, inlier) for drawing."""
+    query_warp: tuple[float, float] = (0.0, 1.0)
+    """(angle_deg, scale) warp of the query that gave an accepted pose ((0, 1): none;
+    see ``LocalizerOptions.query_warps``). Keypoints are in the given image."""
 
     @property
     def quat_wxyz(self) -> np.ndarray:
@@ -161,6 +203,27 @@ class LocalizeResult:
             raise ValueError(f"{name}: no pose to write ({self.reason})")
         vals = [*self.quat_wxyz, *self.t]
         return " ".join([name, *(repr(float(v)) for v in vals)])
+
+
+_RIVAL_SUPPORT = 0.5
+"""A second warp's pose with this share of the best one's inliers is a rival."""
+_RIVAL_DISTANCE_M, _RIVAL_ANGLE_DEG = 0.05, 5.0
+"""Rival poses farther apart than this make the frame ambiguous (the recall bar)."""
+_ZOOM_SLACK = 4.0 / 3.0
+"""A pose from a query zoomed out by s must be within (4/3) s of its inliers'
+keyframe distance: at least 1.5x closer for s = 0.5, where the unwarped query's
+own half-resolution level stops reaching."""
+
+
+def _warp_name(warp: tuple[float, float]) -> str:
+    angle, scale = warp
+    parts = [f"turn {angle:g} deg"] if angle else []
+    return " + ".join(parts + ([f"zoom x{scale:g}"] if scale != 1 else []))
+
+
+def _flat(image: np.ndarray) -> bool:
+    """No texture a turn could change: every 8th pixel within 1 grey level."""
+    return float(image[::8, ::8].std()) < 1.0
 
 
 class _Timer:
@@ -238,6 +301,7 @@ class Localizer:
         self._prior: tuple[np.ndarray, float] | None = None
         self._last_ts: float | None = None
         self._closed = False
+        self._kf_distance: np.ndarray | None = None
 
     @classmethod
     def from_file(
@@ -378,22 +442,109 @@ class Localizer:
         self._check_open()
         timer = _Timer()
         image, cam = self._prepare(image, camera)
+        res = self._attempt(image, cam, prior, timer, 0.0)
+        if not res.success and prior is None and not _flat(image):
+            res = self._warped(image, cam, timer, res)
+        return self._finish(replace(res, timings_ms=timer.total()))
+
+    def _warped(
+        self, image: np.ndarray, cam: Camera, timer: _Timer, first: LocalizeResult
+    ) -> LocalizeResult:
+        """Every warp of ``query_warps`` (within the latency budget); the accepted
+        pose with most inliers wins, unless another warp accepted a pose elsewhere
+        with at least half its support: repeated textures seen turned make such
+        twins (room viewpoint split: a -90deg turn gave 213 inliers 37 cm off,
+        -45deg 352 inliers on the right pose), and that frame is rejected."""
+        budget = self.options.latency_budget_ms
+        tried: list[str] = []
+        accepted: list[LocalizeResult] = []
+        for angle, scale in self.options.query_warps:
+            if budget is not None and timer.total()["total"] >= budget:
+                break
+            tried.append(_warp_name((angle, scale)))
+            res = self._attempt(image, cam, None, timer, angle, scale)
+            if res.success and scale < 1 and not self._zoom_agrees(res, scale):
+                continue
+            if res.success:
+                accepted.append(res)
+        if not accepted:  # report the first attempt, say what else ran
+            if not tried:
+                return first
+            return replace(
+                first, reason=f"{first.reason} (also rejected after {', '.join(tried)})"
+            )
+        accepted.sort(key=lambda r: -r.num_inliers)
+        best = accepted[0]
+        for other in accepted[1:]:
+            dt, dr = pose_error(other.cam_from_world, best.cam_from_world)
+            if other.num_inliers >= _RIVAL_SUPPORT * best.num_inliers and (
+                dt > _RIVAL_DISTANCE_M or dr > _RIVAL_ANGLE_DEG
+            ):
+                return replace(
+                    first,
+                    reason=(
+                        f"ambiguous: {_warp_name(best.query_warp)} and "
+                        f"{_warp_name(other.query_warp)} give poses "
+                        f"{100 * dt:.0f} cm / {dr:.0f} deg apart with "
+                        f"{best.num_inliers} and {other.num_inliers} inliers"
+                    ),
+                )
+        return best
+
+    def _zoom_agrees(self, res: LocalizeResult, scale: float) -> bool:
+        """A zoomed-out query claims to be closer to its inliers than the
+        keyframes that saw them, by about 1/scale; a pose that is not, is a twin
+        found at the wrong scale (room viewpoint split, zoom 0.5: right poses have
+        a median distance ratio of 0.30-0.58, the one wrong pose 0.72, 1.4 m off)."""
+        ids = res.inliers[res.inliers[:, 3] > 0, 2].astype(np.int64)
+        centre = -res.cam_from_world[:3, :3].T @ res.cam_from_world[:3, 3]
+        d = np.linalg.norm(self._xyz[ids] - centre, axis=1)
+        ratio = float(np.median(d / self._keyframe_distance()[ids]))
+        return ratio <= _ZOOM_SLACK * scale
+
+    def _keyframe_distance(self) -> np.ndarray:
+        """Per landmark, its distance to the nearest keyframe that sees it (inf for
+        none); computed once, on the first zoomed query."""
+        if self._kf_distance is None:
+            kf = self._map.keyframes
+            offsets = np.asarray(kf.visible_offsets, np.int64)
+            idx = np.asarray(kf.visible_indices, np.int64)
+            owner = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+            centres = np.asarray(kf.camera_to_world, np.float64)[:, :3, 3]
+            dist = np.linalg.norm(self._xyz[idx] - centres[owner], axis=1)
+            best = np.full(len(self._xyz), np.inf)
+            np.minimum.at(best, idx, dist)
+            self._kf_distance = best
+        return self._kf_distance
+
+    def _attempt(
+        self,
+        image: np.ndarray,
+        cam: Camera,
+        prior: np.ndarray | None,
+        timer: _Timer,
+        angle_deg: float = 0.0,
+        scale: float = 1.0,
+    ) -> LocalizeResult:
+        """One try on the query warped by (``angle_deg``, ``scale``) (:mod:`.warp`;
+        (0, 1): as given); stage timings add up in ``timer`` over the tries."""
         n_kp, n_cand, degraded = self._budget()
         with timer.stage("extract"):
-            feats: Features = self._extractor(image)
+            feats: Features = (
+                extract_warped(self._extractor, image, angle_deg, scale)
+                if (angle_deg, scale) != (0.0, 1.0)
+                else self._extractor(image)
+            )
         kp, desc = feats.keypoints[:n_kp], feats.descriptors[:n_kp]
 
         def fail(reason: str, **kw) -> LocalizeResult:
-            return self._finish(
-                LocalizeResult(
-                    False,
-                    np.eye(4),
-                    num_keypoints=len(kp),
-                    timings_ms=timer.total(),
-                    reason=reason,
-                    degraded=degraded,
-                    **kw,
-                )
+            return LocalizeResult(
+                False,
+                np.eye(4),
+                num_keypoints=len(kp),
+                reason=reason,
+                degraded=degraded,
+                **kw,
             )
 
         if len(kp) < 4:
@@ -471,26 +622,23 @@ class Localizer:
             max_reprojection_error_px=o.max_reprojection_error_px,
         )
         if reason:
-            res = fail(
+            return fail(
                 reason,
                 **{k: v for k, v in common.items() if k != "num_keypoints"},
                 num_inliers=pnp.num_inliers,
                 reprojection_error_px=pnp.reprojection_error_px,
                 inliers=rows,
             )
-            return res
-        return self._finish(
-            LocalizeResult(
-                True,
-                pnp.cam_from_world,
-                num_inliers=pnp.num_inliers,
-                reprojection_error_px=pnp.reprojection_error_px,
-                timings_ms=timer.total(),
-                reason="degraded: budgets cut keypoints/candidates" if degraded else "",
-                degraded=degraded,
-                inliers=rows,
-                **common,
-            )
+        return LocalizeResult(
+            True,
+            pnp.cam_from_world,
+            num_inliers=pnp.num_inliers,
+            reprojection_error_px=pnp.reprojection_error_px,
+            reason="degraded: budgets cut keypoints/candidates" if degraded else "",
+            degraded=degraded,
+            inliers=rows,
+            query_warp=(float(angle_deg), float(scale)),
+            **common,
         )
 
     def _guided(self, pnp, qi, li, kp, desc, lm_desc, ids, cam):

@@ -1,0 +1,191 @@
+"""Warped queries: keypoints come back in the given image's pixels, the fill's edge
+is dropped, a query turned in-plane localizes through the retry, and the retry's
+rules (most support wins, rivals make it ambiguous, a zoom must agree with the
+landmarks' distances) hold on hand-made results."""
+
+import cv2
+import numpy as np
+import pytest
+
+from splatloc_rt.extract import Features
+from splatloc_rt.geometry import invert_pose, pose_error
+from splatloc_rt.localizer import Localizer, LocalizeResult, LocalizerOptions
+from splatloc_rt.warp import BORDER_PX, extract_warped
+
+ALL_REJECTED = (
+    "(also rejected after turn 90 deg, turn -90 deg, turn 45 deg, turn -45 deg, "
+    "zoom x0.5)"
+)
+
+
+class BrightestPixel:
+    """Fake extractor: one keypoint at the brightest pixel, plus the four corners
+    (which a turned image fills with black)."""
+
+    def __call__(self, image: np.ndarray) -> Features:
+        g = image[..., 0].astype(np.float64)
+        y, x = np.unravel_index(np.argmax(g), g.shape)
+        h, w = g.shape
+        kp = np.array([[x, y], [0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]])
+        d = np.eye(5, 4, dtype=np.float32)
+        return Features(kp.astype(np.float32), np.ones(5, np.float32), d)
+
+
+@pytest.mark.parametrize(
+    "angle, scale",
+    [(90.0, 1), (-90.0, 1), (45.0, 1), (-30.0, 1), (180.0, 1), (0.0, 0.5), (30.0, 0.5)],
+)
+def test_keypoints_map_back_to_the_given_image(angle, scale):
+    img = np.zeros((120, 160, 3), np.uint8)
+    x0, y0 = 97, 41
+    img[y0 - 1 : y0 + 2, x0 - 1 : x0 + 2] = 255  # 3x3: survives a x0.5 zoom
+    feats = extract_warped(BrightestPixel(), img, angle, scale)
+    # the dot comes back (integer peak of the warped image: within 1 warped px);
+    # every corner of the warped frame lies in the fill or within the border
+    assert len(feats) == 1
+    assert np.abs(feats.keypoints[0] - (x0, y0)).max() <= 1.0 / scale + 0.5
+    assert np.array_equal(feats.descriptors[0], np.eye(5, 4, dtype=np.float32)[0])
+
+
+def test_keypoints_near_the_image_edge_are_dropped():
+    img = np.zeros((120, 160, 3), np.uint8)
+    img[BORDER_PX // 2, 80] = 255  # inside the image but within the border
+    assert len(extract_warped(BrightestPixel(), img, 90.0)) == 0
+    # a zoom's margin is in the warped image's pixels: twice as wide at x0.5
+    img[:] = 0
+    img[60, BORDER_PX + 2] = 255
+    assert len(extract_warped(BrightestPixel(), img, 0.0, 1.0)) == 1  # kept at x1
+    assert len(extract_warped(BrightestPixel(), img, 0.0, 0.5)) == 0
+
+
+@pytest.mark.parametrize(
+    "value, match",
+    [
+        (((0.0, 1.0),), "not \\(0, 1\\)"),
+        (((200.0, 1.0),), "angle in"),
+        (((90.0, 0.1),), "scale in"),
+        (((90.0, 2.0),), "scale in"),
+        (((float("nan"), 1.0),), "pairs"),
+        ((90.0,), "pairs"),
+        ([(90.0, 1.0)], "tuple"),
+        (((90.0, 1.0), (90.0, 1.0)), "repeats"),
+    ],
+)
+def test_bad_warps_are_explained(value, match):
+    with pytest.raises(ValueError, match=match):
+        LocalizerOptions(query_warps=value)
+
+
+def _turned(frame, angle):
+    """The frame turned by ``angle`` (counter-clockwise) and the pose of a camera
+    rolled to see it so (the principal point is the image centre)."""
+    h, w = frame.rgb.shape[:2]
+    M = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), angle, 1.0)
+    img = cv2.warpAffine(frame.rgb, M, (w, h))
+    a = np.radians(angle)  # image turned ccw = camera rolled cw about +z
+    roll = np.eye(4)
+    roll[:2, :2] = [[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]]
+    return img, roll @ invert_pose(frame.T_wc)
+
+
+def test_a_turned_query_localizes_through_the_retry(e2e_map, e2e_scene):
+    f = e2e_scene.train[10]
+    cam = f.camera
+    assert abs(cam.cx - (cam.width - 1) / 2) < 1 and abs(cam.fx - cam.fy) < 1e-6
+    img, cam_from_world = _turned(f, 90.0)
+    with Localizer.from_file(e2e_map) as loc:
+        res = loc.localize(img, cam)
+    assert res.success, res.reason
+    assert res.query_warp == (-90.0, 1.0)
+    dt, dr = pose_error(res.cam_from_world, cam_from_world)
+    assert dt < 0.02 and dr < 1.0, (dt, dr)
+    # the retry ran a second extraction, and its time is in the frame's timings
+    assert res.timings_ms["extract"] <= res.timings_ms["total"]
+    with Localizer.from_file(e2e_map, LocalizerOptions(query_warps=())) as loc:
+        plain = loc.localize(img, cam)
+    assert (
+        not plain.success or pose_error(plain.cam_from_world, cam_from_world)[0] < 0.02
+    )
+
+
+def test_failed_retries_are_reported_and_blank_frames_not_retried(e2e_map, e2e_scene):
+    cam = e2e_scene.train.camera
+    rng = np.random.default_rng(0)
+    noise = rng.integers(0, 255, size=(cam.height, cam.width, 3), dtype=np.uint8)
+    with Localizer.from_file(e2e_map) as loc:
+        res = loc.localize(noise, cam)
+        assert not res.success and ALL_REJECTED in res.reason
+        blank = loc.localize(np.zeros_like(noise), cam)
+        assert not blank.success and "also rejected" not in blank.reason
+    # a latency budget already spent stops the retries
+    opts = LocalizerOptions(latency_budget_ms=1e-3)
+    with Localizer.from_file(e2e_map, opts) as loc:
+        res = loc.localize(noise, cam)
+    assert not res.success and "also rejected" not in res.reason
+
+
+def _pose(x):
+    T = np.eye(4)
+    T[0, 3] = x
+    return T
+
+
+@pytest.mark.parametrize(
+    "tries, want",
+    [
+        # two turns accept poses 37 cm apart with comparable support: ambiguous
+        ({-90.0: (213, 0.37), -45.0: (352, 0.0)}, "ambiguous"),
+        # the rival has under half the support: the best pose stands
+        ({-90.0: (150, 0.37), -45.0: (352, 0.0)}, -45.0),
+        # two turns agree on the pose: the one with more inliers
+        ({90.0: (300, 0.01), 45.0: (200, 0.0)}, 90.0),
+        ({}, ALL_REJECTED),
+    ],
+)
+def test_turn_with_most_support_wins_unless_a_rival_pose_is_close(
+    e2e_map, e2e_scene, monkeypatch, tries, want
+):
+
+    def attempt(image, cam, prior, timer, angle=0.0, scale=1.0):
+        if angle in tries:
+            n, x = tries[angle]
+            return LocalizeResult(
+                True, _pose(x), num_inliers=n, query_warp=(angle, scale)
+            )
+        return LocalizeResult(False, np.eye(4), reason="9 inliers < min_inliers 30")
+
+    f = e2e_scene.train[0]
+    with Localizer.from_file(e2e_map) as loc:
+        monkeypatch.setattr(loc, "_attempt", attempt)
+        res = loc.localize(f.rgb, f.camera)
+    if isinstance(want, str):
+        assert not res.success and want in res.reason, res.reason
+        assert res.reason.startswith("ambiguous") or res.reason.startswith("9 inliers")
+    else:
+        assert res.success and res.query_warp == (want, 1.0)
+
+
+@pytest.mark.parametrize("ratio, agrees", [(0.4, True), (0.6, True), (0.8, False)])
+def test_a_zoomed_pose_must_be_closer_than_the_keyframes(e2e_map, ratio, agrees):
+
+    with Localizer.from_file(e2e_map) as loc:
+        dist = loc._keyframe_distance()
+        lm = int(np.flatnonzero(np.isfinite(dist))[0])
+        # its distance to the nearest keyframe that sees it, from the map itself
+        kf = loc._map.keyframes
+        seen = [
+            k
+            for k in range(kf.count)
+            if lm
+            in kf.visible_indices[kf.visible_offsets[k] : kf.visible_offsets[k + 1]]
+        ]
+        centres = np.asarray(kf.camera_to_world)[seen, :3, 3]
+        x = loc._xyz[lm].astype(np.float64)
+        assert np.isclose(
+            dist[lm], np.linalg.norm(centres - x, axis=1).min(), rtol=1e-5
+        )
+        T = np.eye(4)
+        T[:3, 3] = -(x + np.array([0.0, 0.0, ratio * dist[lm]]))  # R = I
+        rows = np.array([[10.0, 10.0, lm, 1.0]], np.float32)
+        res = LocalizeResult(True, T, num_inliers=1, inliers=rows)
+        assert loc._zoom_agrees(res, 0.5) is agrees
