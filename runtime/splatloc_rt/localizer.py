@@ -453,7 +453,7 @@ class Localizer:
         """Every warp of ``query_warps`` (within the latency budget); the accepted
         pose with most inliers wins, unless another warp accepted a pose elsewhere
         with at least half its support: repeated textures seen turned make such
-        twins (room viewpoint split: a -90deg turn gave 213 inliers 37 cm off,
+        twins (room viewpoint split: a -90deg turn gave 213 inliers 36 cm off,
         -45deg 352 inliers on the right pose), and that frame is rejected."""
         budget = self.options.latency_budget_ms
         tried: list[str] = []
@@ -498,9 +498,12 @@ class Localizer:
         a median distance ratio of 0.30-0.58, the one wrong pose 0.72, 1.4 m off)."""
         ids = res.inliers[res.inliers[:, 3] > 0, 2].astype(np.int64)
         centre = -res.cam_from_world[:3, :3].T @ res.cam_from_world[:3, 3]
-        d = np.linalg.norm(self._xyz[ids] - centre, axis=1)
-        ratio = float(np.median(d / self._keyframe_distance()[ids]))
-        return ratio <= _ZOOM_SLACK * scale
+        seen = self._keyframe_distance()[ids]
+        ok = np.isfinite(seen)
+        if not ok.any():
+            return False
+        d = np.linalg.norm(self._xyz[ids[ok]] - centre, axis=1)
+        return float(np.median(d / seen[ok])) <= _ZOOM_SLACK * scale
 
     def _keyframe_distance(self) -> np.ndarray:
         """Per landmark, its distance to the nearest keyframe that sees it (inf for
