@@ -28,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from benchmarks.report import table
+from splatloc_eval.report import table
 from splatloc_rt.extract import Extractor
 from splatloc_rt.geometry import invert_pose, transform_points
 

@@ -4,14 +4,14 @@ keyframes, centimetre poses on the test split, reasons on failure, clear errors.
 import numpy as np
 import pytest
 
-from benchmarks.baselines.classical_sift import (
+from splatloc_eval.baselines.classical_sift import (
     SiftLocalizer,
     SiftMap,
     SiftMapConfig,
     lift_keypoints,
     root_sift,
 )
-from benchmarks.evaluate import evaluate_sequence
+from splatloc_eval.evaluate import evaluate_sequence
 from splatloc_rt.camera import Camera
 from splatloc_rt.geometry import invert_pose, make_pose, pose_error
 from splatloc_train.keyframes import select_keyframes

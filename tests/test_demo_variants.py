@@ -1,6 +1,6 @@
 """The demo's rows share workspaces and maps only when their configs are equal."""
 
-from benchmarks.demo import (
+from splatloc_eval.demo import (
     VARIANTS_FULL,
     VARIANTS_GAUSSIANS,
     VARIANTS_QUICK,

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from benchmarks.metrics import format_summary, summarize
+from splatloc_eval.metrics import format_summary, summarize
 from splatloc_rt.geometry import pose_error
 
 
@@ -45,7 +45,7 @@ def test_bad_errors_are_refused():
 def test_eval_option_parses_localizer_fields_by_their_type():
     import argparse
 
-    from benchmarks.evaluate import localizer_option
+    from splatloc_eval.evaluate import localizer_option
 
     assert localizer_option("retrieval_top_k=3") == ("retrieval_top_k", 3)
     assert localizer_option("pnp_backend=usac_magsac") == ("pnp_backend", "usac_magsac")

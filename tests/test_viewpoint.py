@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks.evaluate import score_viewpoints
-from benchmarks.metrics import view_bins
+from splatloc_eval.evaluate import score_viewpoints
+from splatloc_eval.metrics import view_bins
 from splatloc_rt.camera import Camera
 from splatloc_rt.geometry import look_at
 from splatloc_train.synth import build
@@ -134,8 +134,8 @@ def test_score_viewpoints_reads_the_generators_meta(tmp_path):
 
 
 def test_report_section_and_plot_show_every_method(tmp_path):
-    from benchmarks.demo import _viewpoint_section
-    from benchmarks.report import plot_view_bins
+    from splatloc_eval.demo import _viewpoint_section
+    from splatloc_eval.report import plot_view_bins
 
     t = np.array([0.01, inf, 0.01])
     r = np.array([0.5, inf, 0.5])

@@ -172,7 +172,7 @@ class Extractor:
         spinning (idle threads would steal the shared cores) and explicit providers.
         ``memory_arena=False`` frees activations after each run instead of keeping
         onnxruntime's arena: resident memory after a 640x480 n16 frame drops from
-        ~320 MB to ~85 MB at some latency cost (``benchmarks/bench_localize.py``).
+        ~320 MB to ~85 MB at some latency cost (``splatloc-bench``).
         """
         import onnxruntime as ort
 

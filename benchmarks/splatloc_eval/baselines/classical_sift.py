@@ -289,7 +289,7 @@ class SiftMap:
 
 class SiftLocalizer:
     """Localize frames against a :class:`SiftMap`, with the ``Localizer.localize``
-    interface (so ``benchmarks.evaluate.evaluate_sequence`` takes it).
+    interface (so ``splatloc_eval.evaluate.evaluate_sequence`` takes it).
 
     ``config`` defaults to the map's; its map-building fields (``n_features``,
     ``keyframe_step``, ``depth_edge_tolerance``, ``codebook_*``) have no effect here.

@@ -1,5 +1,5 @@
 """Evaluate the classical SIFT baseline like ``splatloc-eval`` evaluates a map:
-``python -m benchmarks.baselines.evaluate_sift DATA --out DIR``.
+``python -m splatloc_eval.baselines.evaluate_sift DATA --out DIR``.
 
 The SIFT map is built from the dataset's training split (the same keyframes the
 trainer uses) in this process, then every test frame is localized; the summary adds

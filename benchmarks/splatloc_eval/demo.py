@@ -320,7 +320,7 @@ def run_eval(map_path: Path, data: Path, dest: Path, descriptors: str) -> dict:
     cmd = [
         sys.executable,
         "-m",
-        "benchmarks.evaluate",
+        "splatloc_eval.evaluate",
         str(map_path),
         str(data),
         "--out",
@@ -338,7 +338,7 @@ def run_sift_eval(
     cmd = [
         sys.executable,
         "-m",
-        "benchmarks.baselines.evaluate_sift",
+        "splatloc_eval.baselines.evaluate_sift",
         str(data),
         "--out",
         str(dest),
@@ -702,7 +702,7 @@ def main(argv: list[str] | None = None) -> int:
     cmd = [
         sys.executable,
         "-m",
-        "benchmarks.bench_localize",
+        "splatloc_eval.bench_localize",
         str(main_map),
         str(data),
         "--frames",

@@ -1,5 +1,5 @@
-"""Latency and memory of the runtime: ``python -m benchmarks.bench_localize MAP DATA``
-(also ``splatloc-bench``).
+"""Latency and memory of the runtime: ``splatloc-bench MAP DATA``
+(``python -m splatloc_eval.bench_localize``).
 
 Start-up (map open + validation, session creation, first frame) is reported apart
 from steady state. Steady state: warm-up frames, then every test frame once per
@@ -172,7 +172,7 @@ def memory_sweep(map_path: Path, data: Path, split: str, frames: int) -> list[di
         cmd = [
             sys.executable,
             "-m",
-            "benchmarks.bench_localize",
+            "splatloc_eval.bench_localize",
             str(map_path),
             str(data),
             "--split",

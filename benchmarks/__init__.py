@@ -1,1 +1,0 @@
-"""Latency/memory and accuracy benchmarks, baselines and the end-to-end demo."""
