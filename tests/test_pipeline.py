@@ -219,9 +219,12 @@ def test_train_config_names_bad_combinations(tmp_path, capsys):
     with pytest.raises(ValueError, match="landmark_selection must be"):
         TrainConfig(landmark_selection="random")
     TrainConfig(gaussians="fast-noreg", landmark_score="learned")  # the ablation
-    with pytest.raises(SystemExit):
-        train_main([str(tmp_path), str(tmp_path / "ws"), "--landmark-score", "learned"])
-    assert "--gaussians fast" in capsys.readouterr().err
+    code = train_main(
+        [str(tmp_path), str(tmp_path / "ws"), "--landmark-score", "learned"]
+    )
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "--gaussians fast" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "ws").exists()
 
 

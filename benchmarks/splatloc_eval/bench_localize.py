@@ -19,9 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
+from splatloc_rt.cli_support import (
+    HelpFormatter,
+    add_common_arguments,
+    check_map_path,
+    fail,
+    setup_logging,
+)
 from splatloc_rt.geometry import invert_pose, pose_error
 from splatloc_rt.localizer import Localizer, LocalizerOptions
-from splatloc_rt.mapfile import MapFile
+from splatloc_rt.mapfile import MapFile, MapFormatError
 from splatloc_rt.memory import peak_resident_bytes, resident_bytes
 from splatloc_train.data import open_dataset
 from splatloc_train.workspace import write_json
@@ -268,27 +275,64 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="splatloc-bench",
         description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
-    p.add_argument("map", type=Path)
-    p.add_argument("data", type=Path)
-    p.add_argument("--split", default="test")
-    p.add_argument("--frames", type=int, default=40, help="frames (0 = all)")
-    p.add_argument("--warmup", type=int, default=3)
-    p.add_argument("--keypoints", type=int, nargs="+", default=[256, 512, 1024])
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--out", type=Path, default=Path("bench_out"))
+    p.add_argument("map", type=Path, help=".slmap file written by splatloc-export")
+    p.add_argument("data", type=Path, help="dataset folder with the query frames")
+    p.add_argument("--split", default="test", help="sequence of the dataset to time")
+    p.add_argument(
+        "--frames",
+        type=int,
+        default=40,
+        help="frames, spread evenly over the split (0 = all)",
+    )
+    p.add_argument(
+        "--warmup", type=int, default=3, help="untimed frames before each setting"
+    )
+    p.add_argument(
+        "--keypoints",
+        type=int,
+        nargs="+",
+        default=[256, 512, 1024],
+        help="max_keypoints settings of the sweep",
+    )
+    p.add_argument(
+        "--threads", type=int, default=2, help="onnxruntime intra-op threads"
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("bench_out"),
+        help="folder for report.md, summary JSON and the latency plot",
+    )
     p.add_argument(
         "--probe-arena", type=int, choices=[0, 1], default=None, help=argparse.SUPPRESS
     )  # internal: one memory probe, JSON out
+    add_common_arguments(p)
     a = p.parse_args(argv)
-    if a.probe_arena is not None:
+    setup_logging(a)
+    if a.probe_arena is not None:  # before any check: the probe measures memory
         print(
             json.dumps(
                 probe_memory(a.map, a.data, a.split, a.frames, bool(a.probe_arena))
             )
         )
         return 0
+    bad = check_map_path(a.map)
+    if bad:
+        return fail("splatloc-bench", bad)
+    if a.out.exists() and not a.out.is_dir():
+        return fail("splatloc-bench", f"--out {a.out} is a file; name a folder")
+    try:
+        MapFile.open(a.map).close()
+    except (MapFormatError, OSError) as e:
+        return fail("splatloc-bench", f"map {a.map}: {e}")
+    try:
+        open_dataset(a.data)[a.split]
+    except (ValueError, OSError) as e:
+        return fail("splatloc-bench", f"{e}")
+    except KeyError:
+        return fail("splatloc-bench", f"{a.data} has no split {a.split!r}")
     s = run(
         a.map,
         a.data,

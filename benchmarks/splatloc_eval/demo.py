@@ -11,12 +11,20 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from splatloc_rt.cli_support import (
+    HelpFormatter,
+    add_common_arguments,
+    fail,
+    setup_logging,
+)
 
 from .report import (
     ar_overlay,
@@ -174,7 +182,7 @@ VIEWPOINT_ROWS = ("SplatLoc-rt (ours)", "ours, novel views")
 
 
 def log(msg: str) -> None:
-    print(f"[demo {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+    logging.getLogger("splatloc-demo").info(f"[demo {time.strftime('%H:%M:%S')}] {msg}")
 
 
 def step_scene(out: Path, preset: str, seed: int) -> Path:
@@ -638,9 +646,14 @@ def main(argv: list[str] | None = None) -> int:
         prog="splatloc-demo",
         description="Generate a room, map it, export it, localize its held-out test "
         "trajectory with our map and the baselines, and write a report.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
-    p.add_argument("--out", type=Path, default=Path("demo_out"))
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("demo_out"),
+        help="folder for the scene, workspaces, maps and report (reused)",
+    )
     p.add_argument(
         "--quick",
         action="store_true",
@@ -652,8 +665,12 @@ def main(argv: list[str] | None = None) -> int:
         help="also train Gaussian maps for the alpha-blended features, learned-score "
         "and Lreg rows (about 45 more minutes on the room)",
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the generated scene")
+    add_common_arguments(p)
     a = p.parse_args(argv)
+    setup_logging(a)
+    if a.out.exists() and not a.out.is_dir():
+        return fail("splatloc-demo", f"--out {a.out} is a file; name a folder")
     t0 = time.perf_counter()
     preset = "tiny" if a.quick else "room"
     variants = (VARIANTS_QUICK if a.quick else VARIANTS_FULL) + (

@@ -17,8 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
+from splatloc_rt.cli_support import (
+    HelpFormatter,
+    add_common_arguments,
+    check_map_path,
+    fail,
+    setup_logging,
+)
 from splatloc_rt.geometry import invert_pose, pose_error
 from splatloc_rt.localizer import Localizer, LocalizerOptions
+from splatloc_rt.mapfile import MapFile, MapFormatError
 from splatloc_rt.memory import peak_resident_bytes
 from splatloc_train.data import Sequence, open_dataset
 from splatloc_train.workspace import write_json
@@ -51,10 +59,10 @@ def evaluate_sequence(
     """Localize each frame of ``sequence`` with anything that has
     ``localize(image, camera) -> LocalizeResult`` (our Localizer, a baseline);
     returns (per-frame records, summary)."""
-    from tqdm import tqdm
+    from splatloc_rt.cli_support import progress as progress_bar
 
     records = []
-    for i in tqdm(range(len(sequence)), desc="localize", disable=not progress):
+    for i in progress_bar(range(len(sequence)), desc="localize", disable=not progress):
         f = sequence[i]
         if video:
             res = localizer.localize_for_video(f.rgb, f.camera, i * frame_ms)
@@ -189,15 +197,24 @@ def main(argv: list[str] | None = None) -> int:
         prog="splatloc-eval",
         description="Localize every frame of a dataset split against a map and report "
         "median errors and recalls (failures count as infinite error).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
-    p.add_argument("map", help=".slmap file")
-    p.add_argument("data", help="dataset folder")
-    p.add_argument("--format", default="auto")
-    p.add_argument("--split", default="test")
-    p.add_argument("--out", type=Path, default=Path("eval_out"))
+    p.add_argument("map", help=".slmap file written by splatloc-export")
+    p.add_argument("data", help="dataset folder (any format open_dataset reads)")
+    p.add_argument(
+        "--format", default="auto", help="dataset format, or auto to detect it"
+    )
+    p.add_argument("--split", default="test", help="sequence of the dataset to score")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("eval_out"),
+        help="folder for poses.txt, frames.jsonl and summary.json",
+    )
     p.add_argument("--video", action="store_true", help="use localize_for_video")
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument(
+        "--threads", type=int, default=2, help="onnxruntime intra-op threads"
+    )
     p.add_argument(
         "--option",
         type=localizer_option,
@@ -213,7 +230,18 @@ def main(argv: list[str] | None = None) -> int:
         default="auto",
         help="landmark descriptors from the baked table or the ONNX decoder",
     )
+    add_common_arguments(p)
     a = p.parse_args(argv)
+    setup_logging(a)
+    bad = check_map_path(a.map)
+    if bad:
+        return fail("splatloc-eval", bad)
+    if Path(a.out).exists() and not Path(a.out).is_dir():
+        return fail("splatloc-eval", f"--out {a.out} is a file; name a folder")
+    try:
+        MapFile.open(a.map).close()
+    except (MapFormatError, OSError) as e:
+        return fail("splatloc-eval", f"map {a.map}: {e}")
     try:
         seq = open_dataset(a.data, a.format)[a.split]
         opts = LocalizerOptions(
@@ -221,11 +249,12 @@ def main(argv: list[str] | None = None) -> int:
         )
         loc = Localizer.from_file(a.map, opts)
     except (ValueError, KeyError, FileNotFoundError) as e:
-        print(f"splatloc-eval: {e}", file=sys.stderr)
-        return 2
+        return fail("splatloc-eval", str(e))
     t0 = time.perf_counter()
     with loc:
-        records, summary = evaluate_sequence(loc, seq, video=a.video)
+        records, summary = evaluate_sequence(
+            loc, seq, video=a.video, progress=not a.quiet
+        )
     summary["wall_s"] = time.perf_counter() - t0
     summary["peak_rss_mb"] = peak_resident_bytes() / 2**20
     summary["map_bytes"] = Path(a.map).stat().st_size

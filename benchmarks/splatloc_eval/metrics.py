@@ -80,10 +80,9 @@ def view_bins(
     every frame of the bin, infeasible ones included (``frames_all``,
     ``recall_all``), and ``closer``/``farther`` frame counts for the scale rows.
     """
-    # deferred: the generator package brings numba and scipy into an evaluation
-    # process (378 modules) for three constants; only scored runs pay for it
-    from splatloc_train.synth.coverage import FEASIBLE_FRACTION
-    from splatloc_train.synth.viewpoint import ANGLE_BINS, SCALE_BINS
+    # the generator's bin constants, from the one module of it that needs neither
+    # numba nor scipy (the [eval] install has neither)
+    from splatloc_train.synth.bins import ANGLE_BINS, FEASIBLE_FRACTION, SCALE_BINS
 
     t, r = np.asarray(t_err_m, np.float64), np.asarray(r_err_deg, np.float64)
     s = np.asarray(scale_log2, np.float64)

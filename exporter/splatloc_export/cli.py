@@ -9,6 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
+from splatloc_rt.cli_support import (
+    HelpFormatter,
+    add_common_arguments,
+    fail,
+    setup_logging,
+)
 from splatloc_train.workspace import Workspace, WorkspaceError
 
 from .export import ExportConfig, export_map
@@ -63,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="splatloc-export",
         description="Export a SplatLoc workspace to a compact, validated map file.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("workspace", help="workspace folder written by splatloc-train")
     p.add_argument("map", help="output .slmap file")
@@ -73,7 +79,12 @@ def main(argv: list[str] | None = None) -> int:
         default="baked",
         help="pre-decode descriptors at the landmarks, ship the ONNX decoder, or both",
     )
-    p.add_argument("--precision", choices=["fp32", "fp16", "int8"], default="fp16")
+    p.add_argument(
+        "--precision",
+        choices=["fp32", "fp16", "int8"],
+        default="fp16",
+        help="storage of the baked descriptors",
+    )
     p.add_argument(
         "--baked-from",
         choices=["fused", "field", "alpha", "alpha-rendered"],
@@ -89,7 +100,13 @@ def main(argv: list[str] | None = None) -> int:
         metavar="WxH",
         help="input size of the query extractor (default: the keyframes' size)",
     )
-    p.add_argument("--max-keypoints", type=int, default=1024)
+    p.add_argument(
+        "--max-keypoints",
+        type=int,
+        default=1024,
+        help="keypoints the query extractor returns at full resolution (each "
+        "pyramid level adds its share)",
+    )
     p.add_argument(
         "--emit-ply",
         type=Path,
@@ -97,11 +114,14 @@ def main(argv: list[str] | None = None) -> int:
         metavar="PATH",
         help="also write Gaussians (or landmarks) as an INRIA 3DGS PLY",
     )
+    add_common_arguments(p)
     a = p.parse_args(argv)
+    setup_logging(a)
     out = Path(a.map)
     if not out.parent.is_dir():
-        print(f"splatloc-export: folder {out.parent} does not exist", file=sys.stderr)
-        return 2
+        return fail("splatloc-export", f"folder {out.parent} does not exist")
+    if out.is_dir():
+        return fail("splatloc-export", f"{out} is a folder; name the .slmap file")
     t0 = time.perf_counter()
     try:
         cfg = ExportConfig(
@@ -116,8 +136,7 @@ def main(argv: list[str] | None = None) -> int:
             what = emit_ply(Workspace.open(a.workspace), a.emit_ply)
             print(f"splatloc-export: wrote {what} to {a.emit_ply}")
     except (WorkspaceError, ValueError) as e:
-        print(f"splatloc-export: {e}", file=sys.stderr)
-        return 2
+        return fail("splatloc-export", str(e))
     n, d = len(contents.landmark_xyz), contents.extractor.descriptor_dim
     raw = n * d * 4
     size = out.stat().st_size

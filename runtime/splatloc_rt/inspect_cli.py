@@ -12,10 +12,16 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 
 import numpy as np
 
+from .cli_support import (
+    HelpFormatter,
+    add_common_arguments,
+    check_map_path,
+    fail,
+    setup_logging,
+)
 from .graph_check import check_decoder, check_extractor
 from .mapfile import MapFile, MapFormatError
 from .schema import SECTIONS
@@ -156,15 +162,20 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="splatloc-inspect",
         description="Validate a .slmap map and print its size breakdown and contents.",
+        formatter_class=HelpFormatter,
     )
     parser.add_argument("map", help="path to a .slmap file")
+    add_common_arguments(parser)
     args = parser.parse_args(argv)
+    setup_logging(args)
+    bad = check_map_path(args.map)
+    if bad:
+        return fail("splatloc-inspect", _safe(bad))
     try:
         with MapFile.open(args.map) as m:
             print(report(m, args.map))
     except (MapFormatError, OSError) as e:
-        print(_safe(f"splatloc-inspect: {args.map}: {e}"), file=sys.stderr)
-        return 2
+        return fail("splatloc-inspect", _safe(f"{args.map}: {e}"))
     return 0
 
 

@@ -4,13 +4,24 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import sys
 import time
+
+from splatloc_rt.cli_support import (
+    HelpFormatter,
+    add_common_arguments,
+    fail,
+    setup_logging,
+)
 
 from .data import open_dataset
 from .gaussians.train import PRESETS as GAUSSIAN_PRESETS
 from .novel_views import NOVEL_VIEW_YAWS, NovelViewConfig
 from .train import PRESETS, TrainConfig, train
+from .workspace import Workspace, WorkspaceError
+
+log = logging.getLogger("splatloc-train")
 
 
 def _summary_lines(s: dict) -> list[str]:
@@ -96,12 +107,19 @@ def main(argv: list[str] | None = None) -> int:
         prog="splatloc-train",
         description="Map an RGB-D sequence with poses into a SplatLoc workspace. "
         "Re-running on the same workspace resumes: finished stages are skipped.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("data", help="dataset folder (see `open_dataset` for formats)")
     p.add_argument("workspace", help="output workspace folder (created or resumed)")
-    p.add_argument("--format", default="auto", help="dataset format or 'auto'")
-    p.add_argument("--preset", choices=sorted(PRESETS), default="fast")
+    p.add_argument(
+        "--format", default="auto", help="dataset format, or auto to detect it"
+    )
+    p.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default="fast",
+        help="named training configuration (README: presets)",
+    )
     p.add_argument(
         "--extractor",
         choices=["aliked-n16", "aliked-t16"],
@@ -114,12 +132,18 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="Gaussian map preset (default: the preset's; fast-noreg = Lreg off)",
     )
-    p.add_argument("--landmarks", type=int, default=None, help="landmarks to select")
+    p.add_argument(
+        "--landmarks",
+        type=int,
+        default=None,
+        help="landmarks to select (default: the preset's)",
+    )
     p.add_argument(
         "--landmark-score",
         choices=["spawn", "learned"],
         default=None,
-        help="Sig from the spawning pixel's score or the Gaussians' learned score",
+        help="Sig from the spawning pixel's score or the Gaussians' learned score "
+        "(default: the preset's)",
     )
     p.add_argument(
         "--novel-views",
@@ -127,23 +151,27 @@ def main(argv: list[str] | None = None) -> int:
         help="merge descriptors of the keyframes re-rendered 35 deg to either side "
         "into the landmarks' (stage novel_views; measured, not the default: README)",
     )
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_common_arguments(p)
     a = p.parse_args(argv)
+    setup_logging(a)
     try:
         cfg = _config(a)
     except ValueError as e:
-        p.error(str(e))
+        return fail("splatloc-train", str(e))
     try:
+        Workspace.check_target(a.workspace)
         ds = open_dataset(a.data, a.format)
     except (ValueError, FileNotFoundError) as e:
-        print(f"splatloc-train: {e}", file=sys.stderr)
-        return 2
-    print(
+        return fail("splatloc-train", str(e))
+    log.info(
         f"splatloc-train: {ds.format} dataset at {ds.root}, "
         f"{len(ds.train)} training frames, preset {a.preset}"
     )
     t0 = time.perf_counter()
-    summary = train(ds, a.workspace, cfg, progress=not a.quiet)
+    try:
+        summary = train(ds, a.workspace, cfg, progress=not a.quiet, log=log.info)
+    except WorkspaceError as e:
+        return fail("splatloc-train", str(e))
     print(f"splatloc-train: wrote {a.workspace} in {time.perf_counter() - t0:.0f} s")
     print("\n".join(_summary_lines(summary)))
     return 0

@@ -33,7 +33,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
-from tqdm import tqdm
+
+from splatloc_rt.cli_support import progress as progress_bar
 
 PRIMES = (1, 2654435761, 805459861)
 
@@ -413,7 +414,9 @@ def distill(
     windows: list[float] = []
     drops, converged, total, step = 0, False, 0.0, 0
     field.train()
-    with tqdm(total=cfg.max_steps, desc="distill field", disable=not progress) as bar:
+    with progress_bar(
+        total=cfg.max_steps, desc="distill field", disable=not progress
+    ) as bar:
         for step in range(1, cfg.max_steps + 1):
             b = train[torch.randint(len(train), (n_b_s,), generator=gen)]
             x, y = P[b], Dt[b]

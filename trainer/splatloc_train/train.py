@@ -33,8 +33,8 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
+from splatloc_rt.cli_support import progress as progress_bar
 from splatloc_rt.memory import peak_resident_bytes
 from splatloc_rt.retrieval import vlad
 
@@ -194,7 +194,7 @@ class _Run:
         return select_keyframes(self.train, self.config.keyframe_step)
 
     def bar(self, it, **kw):
-        return tqdm(it, disable=not self.progress, **kw)
+        return progress_bar(it, disable=not self.progress, **kw)
 
 
 def stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:

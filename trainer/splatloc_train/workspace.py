@@ -108,16 +108,12 @@ class Workspace:
         from splatloc_rt import __version__
 
         root = Path(root)
+        cls.check_target(root)
         if (root / "workspace.json").exists():
             ws = cls.open(root)
             ws._meta.setdefault("info", {}).update(info or {})
             ws._save()
             return ws
-        if root.exists() and any(root.iterdir()):
-            raise WorkspaceError(
-                f"{root} exists, is not empty and is not a workspace; choose a new "
-                "folder so nothing in it is overwritten"
-            )
         meta = {
             "format": FORMAT,
             "version": VERSION,
@@ -129,11 +125,31 @@ class Workspace:
         ws._save()
         return ws
 
+    @staticmethod
+    def check_target(root: Path | str) -> None:
+        """Raise :class:`WorkspaceError` unless :meth:`create` may use ``root``: a
+        new or empty folder, or a workspace (a file, or a folder with other
+        things in it, is never written into)."""
+        root = Path(root)
+        if root.exists() and not root.is_dir():
+            raise WorkspaceError(
+                f"{root} is a file, not a workspace folder; name a new folder"
+            )
+        if (root / "workspace.json").exists():
+            return
+        if root.exists() and any(root.iterdir()):
+            raise WorkspaceError(
+                f"{root} exists, is not empty and is not a workspace; choose a new "
+                "folder so nothing in it is overwritten"
+            )
+
     @classmethod
     def open(cls, root: Path | str) -> Workspace:
         """Open an existing workspace; refuses other formats and versions."""
         root = Path(root)
         f = root / "workspace.json"
+        if root.exists() and not root.is_dir():
+            raise WorkspaceError(f"{root} is a file, not a workspace folder")
         if not f.exists():
             raise WorkspaceError(
                 f"{root} is not a workspace (no workspace.json); create one with "

@@ -198,7 +198,7 @@ class SiftMap:
         progress: bool = True,
     ) -> SiftMap:
         """Detect, lift and describe every keyframe of a training sequence."""
-        from tqdm import tqdm
+        from splatloc_rt.cli_support import progress as progress_bar
 
         if not isinstance(sequence, Sequence):
             raise ValueError(
@@ -209,7 +209,9 @@ class SiftMap:
         cv2.setNumThreads(cfg.threads)
         kf = select_keyframes(sequence, cfg.keyframe_step)
         desc, pts, uvs, counts = [], [], [], []
-        for i in tqdm(kf, desc="SIFT keyframes", unit="kf", disable=not progress):
+        for i in progress_bar(
+            kf, desc="SIFT keyframes", unit="kf", disable=not progress
+        ):
             f = sequence[int(i)]
             uv, d = detect_sift(f.rgb, cfg.n_features)
             xyz, ok = lift_keypoints(

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from splatloc_rt.camera import Camera
+from splatloc_rt.cli_support import progress as progress_bar
 
 from .sequence import Frame, Sequence
 
@@ -355,7 +355,7 @@ def check_splits(
 def frames(seq: Sequence, progress: bool, desc: str) -> Iterator[tuple[int, Frame]]:
     """Frames of ``seq`` one at a time (it may render on demand), validated."""
     it = range(len(seq))
-    for i in tqdm(it, desc=desc, unit="frame") if progress else it:
+    for i in progress_bar(it, desc=desc, unit="frame") if progress else it:
         f = seq[i]
         seq.camera.check_image(f.rgb, f"rgb of frame {f.name!r}")
         seq.camera.check_depth(f.depth, f"depth of frame {f.name!r}")

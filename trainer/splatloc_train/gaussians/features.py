@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from splatloc_rt.camera import Camera
+from splatloc_rt.cli_support import progress as progress_bar
 from splatloc_rt.geometry import invert_pose, transform_points
 
 from .model import GaussianModel
@@ -228,7 +228,7 @@ def fit_alpha_features(
         return out
 
     history, window = [], []
-    for it in tqdm(
+    for it in progress_bar(
         range(cfg.iterations), disable=not progress, desc="alpha features", unit="it"
     ):
         i = int(order[it])

@@ -33,9 +33,9 @@ import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
 
 from splatloc_rt.camera import Camera
+from splatloc_rt.cli_support import progress as progress_bar
 from splatloc_rt.geometry import invert_pose, is_rigid
 
 from ..workspace import atomic_path
@@ -592,7 +592,7 @@ def train_gaussians(
     tr.densify_stop = mapping_steps + int(
         config.densify_until * config.refine_iterations
     )
-    bar = tqdm(total=total, disable=not progress, desc="gaussians", unit="it")
+    bar = progress_bar(total=total, disable=not progress, desc="gaussians", unit="it")
     phases = {}
     t = time.perf_counter()
     for k, view in enumerate(views):

@@ -6,8 +6,28 @@ Semantic-NeRF Replica layout plus meta.json; ``build`` gives the same scene as l
 rendered Sequences without writing anything.
 """
 
-from .generate import GENERATOR_VERSION, SynthScene, build, generate
-from .presets import PRESETS, Preset, get_preset
+# Lazy (PEP 562): the evaluation reads the bin constants of ``coverage`` and
+# ``viewpoint`` without numba or scipy, which only the generator needs.
+_EXPORTS = {
+    "GENERATOR_VERSION": "generate",
+    "SynthScene": "generate",
+    "build": "generate",
+    "generate": "generate",
+    "PRESETS": "presets",
+    "Preset": "presets",
+    "get_preset": "presets",
+}
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        from importlib import import_module
+
+        value = getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value  # over the submodule the import bound to "generate"
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "GENERATOR_VERSION",

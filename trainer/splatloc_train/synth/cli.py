@@ -5,6 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
+from splatloc_rt.cli_support import (
+    HelpFormatter,
+    add_common_arguments,
+    fail,
+    setup_logging,
+)
+
 from .presets import PRESETS
 from .sensor import DEPTH_NOISE
 from .trajectory import OVERLAPS
@@ -28,7 +35,7 @@ def parser() -> argparse.ArgumentParser:
         description="Render a synthetic indoor RGB-D scene (train and test sequences "
         "with exact poses and depth) in the Semantic-NeRF Replica layout plus "
         "meta.json, readable by splatloc_train.data.open_dataset.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("out", help="output folder (created; replaced if it is a scene)")
     p.add_argument(
@@ -71,12 +78,13 @@ def parser() -> argparse.ArgumentParser:
         "preset and seed are the same for every --overlap, so a map made from the "
         "full scene evaluates on it",
     )
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_common_arguments(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    setup_logging(args)
     from .generate import generate
 
     try:
@@ -91,8 +99,7 @@ def main(argv: list[str] | None = None) -> int:
             progress=not args.quiet,
         )
     except (ValueError, FileExistsError, RuntimeError) as e:
-        print(f"splatloc-synth: error: {e}", file=sys.stderr)
-        return 2
+        return fail("splatloc-synth", str(e))
     w, h = s["size"]
     frames = ", ".join(f"{k} {v}" for k, v in s["frames"].items())
     print(

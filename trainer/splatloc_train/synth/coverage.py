@@ -21,14 +21,12 @@ import numpy as np
 
 from splatloc_rt.camera import Camera
 
+from .bins import FEASIBLE_FRACTION
 from .raycast import cast
 
 RESOLVE_RATIO = 2.0
 """A training view *resolves* a test pixel when its footprint there is at most this
 many times the test view's (a finer training view can always be downsampled)."""
-FEASIBLE_FRACTION = 0.3
-"""A test frame is feasible for local features when one training view resolves at
-least this share of its pixels."""
 ANGLE_UNIT_DEG = 30.0
 """Viewing-angle change that costs as much as a 2x change of scale when the best
 training view of a pixel is chosen."""

@@ -22,13 +22,9 @@ import numpy as np
 from splatloc_rt.camera import Camera
 from splatloc_rt.geometry import look_at
 
+from .bins import ANGLE_BINS, SCALE_BINS
 from .coverage import ViewChangeMeter
 from .layout import Scene
-
-SCALE_BINS: tuple[float, ...] = (1.0, 1.5, 2.0, 3.0, 4.0)
-"""Edges of the symmetric scale-ratio bins the sampler and the evaluation use."""
-ANGLE_BINS: tuple[float, ...] = (0.0, 15.0, 30.0, 45.0)
-"""Edges of the viewing-angle bins, degrees."""
 
 _UP = np.array([0.0, 0.0, 1.0])
 
