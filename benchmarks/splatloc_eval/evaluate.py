@@ -1,9 +1,10 @@
 """``splatloc-eval MAP DATA``: localize every test frame and score it.
 
 Writes, under ``--out``: ``poses.txt`` (hloc format, ``name qw qx qy qz tx ty tz``,
-world-to-camera, localized frames only), ``frames.jsonl`` (one record per frame, failed
-ones included: errors, inliers, timings, reason) and ``summary.json``. No frame is
-dropped: a failure counts as an infinite error in medians and recalls.
+world-to-camera, localized frames only; ``name`` is the image path relative to the
+dataset root, as hloc's evaluation expects), ``frames.jsonl`` (one record per frame,
+failed ones included: errors, inliers, timings, reason) and ``summary.json``. No frame
+is dropped: a failure counts as an infinite error in medians and recalls.
 """
 
 from __future__ import annotations
@@ -89,7 +90,7 @@ def evaluate_sequence(
             dt, dr = pose_error(res.cam_from_world, invert_pose(f.T_wc))
             rec["t_err_m"], rec["r_err_deg"] = float(dt), float(dr)
         if res.success:
-            rec["pose"] = res.to_hloc_line(f.name)
+            rec["pose"] = res.to_hloc_line(sequence.image_name(i))
         records.append(rec)
     scored = [r for r in records if r["gt_valid"]]
     summary = summarize(

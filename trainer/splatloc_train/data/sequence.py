@@ -7,6 +7,7 @@ of named splits ("train", "test") of one scene.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +53,11 @@ class Sequence:
     loader: FrameLoader = field(repr=False)
     valid: np.ndarray = None  # type: ignore[assignment]
     """(N,) bool; defaults to "pose is finite"."""
+    images: tuple[str, ...] | None = None
+    """Each frame's colour image as a POSIX path relative to the dataset root
+    (``Sequence_2/rgb/rgb_12.png``, ``seq-03/frame-000000.color.png``): the name
+    hloc's pose files and COLMAP give a query image. None when the frames are not
+    files (rendered on demand); :class:`Dataset` fills it from a file loader."""
 
     def __post_init__(self) -> None:
         T = np.asarray(self.T_wc, dtype=np.float64)
@@ -66,6 +72,13 @@ class Sequence:
         object.__setattr__(self, "T_wc", T)
         object.__setattr__(self, "valid", valid)
         object.__setattr__(self, "names", tuple(self.names))
+        if self.images is not None:
+            images = tuple(str(x) for x in self.images)
+            if len(images) != len(self.names):
+                raise ValueError(
+                    f"images has {len(images)} entries for {len(self.names)} frames"
+                )
+            object.__setattr__(self, "images", images)
 
     def __len__(self) -> int:
         return len(self.names)
@@ -97,6 +110,11 @@ class Sequence:
         for i in range(len(self)):
             yield self[i]
 
+    def image_name(self, i: int) -> str:
+        """Frame ``i``'s name in hloc pose files: its image path relative to the
+        dataset root, or its frame name when it has no file."""
+        return self.images[i] if self.images is not None else self.names[i]
+
     def subset(self, indices: np.ndarray | list[int] | range) -> Sequence:
         """A view on some frames (e.g. every 5th for training), loading lazily too."""
         idx = np.arange(len(self))[np.asarray(indices, dtype=np.int64)]
@@ -107,6 +125,7 @@ class Sequence:
             self.camera,
             lambda j: parent(int(idx[j])),
             self.valid[idx],
+            None if self.images is None else tuple(self.images[i] for i in idx),
         )
 
 
@@ -119,6 +138,26 @@ class Dataset:
     """Reader name, e.g. ``replica``, ``scenes12``, ``tum``."""
     splits: Mapping[str, Sequence]
     """Usually ``train`` and ``test``; single-sequence formats have just ``train``."""
+
+    def __post_init__(self) -> None:
+        # image names for hloc: the colour files of a file loader, relative to root
+        splits = {}
+        for name, seq in self.splits.items():
+            files = getattr(seq.loader, "rgb", None)
+            if seq.images is None and files is not None and len(files) == len(seq):
+                try:
+                    images = tuple(
+                        Path(f)
+                        .resolve()
+                        .relative_to(Path(self.root).resolve())
+                        .as_posix()
+                        for f in files
+                    )
+                except ValueError:  # a file outside the root: keep frame names
+                    images = None
+                seq = dataclasses.replace(seq, images=images)
+            splits[name] = seq
+        object.__setattr__(self, "splits", splits)
 
     def __getitem__(self, split: str) -> Sequence:
         if split not in self.splits:
