@@ -202,7 +202,9 @@ def test_ply_round_trip_in_the_inria_layout(tmp_path):
     raw = path.read_bytes()
     end = raw.index(b"end_header\n") + len(b"end_header\n")
     inria = (
-        ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity"]
+        ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
+        + [f"f_rest_{i}" for i in range(45)]
+        + ["opacity"]
         + [f"scale_{i}" for i in range(3)]
         + [f"rot_{i}" for i in range(4)]
     )
@@ -230,6 +232,7 @@ def test_ply_round_trip_in_the_inria_layout(tmp_path):
                                .detach().numpy(), rtol=1e-6)  # fmt: skip
     np.testing.assert_array_equal(v["is_key"], m.is_key.numpy().astype(np.float32))
     np.testing.assert_array_equal(v["spawn_score"], m.marker.numpy())
+    assert all(not v[f"f_rest_{i}"].any() for i in range(45))
     back = read_gaussians_ply(path)
     for name, p in m.named_parameters():
         tol = 1e-4 if name == "score_logits" else 0
@@ -388,3 +391,95 @@ def test_alpha_features_name_bad_input(trained):
     )
     with pytest.raises(ValueError, match="fit them on this model"):
         f.at(small_model(), np.zeros((1, 3)))
+
+
+def _reference_3dgs_load(path, max_sh_degree: int = 3) -> dict:
+    """What graphdeco-inria/gaussian-splatting ``GaussianModel.load_ply`` does with
+    a file (its numpy part, through plyfile as it does), asserts included."""
+    plyfile = pytest.importorskip("plyfile")
+    plydata = plyfile.PlyData.read(path)
+    el = plydata.elements[0]
+    xyz = np.stack(
+        (np.asarray(el["x"]), np.asarray(el["y"]), np.asarray(el["z"])), axis=1
+    )
+    opacities = np.asarray(el["opacity"])[..., np.newaxis]
+    features_dc = np.zeros((xyz.shape[0], 3, 1))
+    for i in range(3):
+        features_dc[:, i, 0] = np.asarray(el[f"f_dc_{i}"])
+    extra = [p.name for p in el.properties if p.name.startswith("f_rest_")]
+    extra = sorted(extra, key=lambda x: int(x.split("_")[-1]))
+    assert len(extra) == 3 * (max_sh_degree + 1) ** 2 - 3
+    features_extra = np.zeros((xyz.shape[0], len(extra)))
+    for idx, name in enumerate(extra):
+        features_extra[:, idx] = np.asarray(el[name])
+    features_extra = features_extra.reshape(
+        (features_extra.shape[0], 3, (max_sh_degree + 1) ** 2 - 1)
+    )
+    scale_names = sorted(
+        (p.name for p in el.properties if p.name.startswith("scale_")),
+        key=lambda x: int(x.split("_")[-1]),
+    )
+    scales = np.stack([np.asarray(el[n]) for n in scale_names], axis=1)
+    rot_names = sorted(
+        (p.name for p in el.properties if p.name.startswith("rot")),
+        key=lambda x: int(x.split("_")[-1]),
+    )
+    rots = np.stack([np.asarray(el[n]) for n in rot_names], axis=1)
+    return {
+        "xyz": xyz,
+        "dc": features_dc,
+        "rest": features_extra,
+        "opacity": opacities,
+        "scales": scales,
+        "rots": rots,
+    }
+
+
+def test_reference_3dgs_loader_opens_our_ply(tmp_path):
+    m = small_model()
+    path = tmp_path / "g.ply"
+    write_gaussians_ply(m, path)
+    g = _reference_3dgs_load(path)
+    d = {k: p.detach().numpy() for k, p in m.named_parameters()}
+    np.testing.assert_array_equal(g["xyz"], d["means"])
+    np.testing.assert_array_equal(g["dc"][:, :, 0], d["sh0"])
+    assert g["rest"].shape == (len(m), 3, 15) and not g["rest"].any()
+    np.testing.assert_array_equal(g["opacity"][:, 0], d["opacity_logits"])
+    np.testing.assert_array_equal(g["scales"], d["log_scales"])
+    np.testing.assert_array_equal(g["rots"], d["quats"])
+
+
+def test_we_read_a_plain_3dgs_ply_by_column_name(tmp_path):
+    """A file in the INRIA layout written by plyfile, SH degree 1, other column
+    order and none of our extra columns."""
+    plyfile = pytest.importorskip("plyfile")
+    n = 5
+    rng = np.random.default_rng(0)
+    names = (
+        ["x", "y", "z", "opacity"]
+        + [f"rot_{i}" for i in range(4)]
+        + [f"f_dc_{i}" for i in range(3)]
+        + [f"f_rest_{i}" for i in range(9)]
+        + [f"scale_{i}" for i in range(3)]
+    )
+    v = np.zeros(n, dtype=[(k, "f4") for k in names])
+    for k in names:
+        v[k] = rng.standard_normal(n)
+    path = tmp_path / "plain.ply"
+    plyfile.PlyData([plyfile.PlyElement.describe(v, "vertex")]).write(str(path))
+    back = read_gaussians_ply(path)
+    np.testing.assert_array_equal(
+        back.means.detach().numpy(), np.stack([v["x"], v["y"], v["z"]], 1)
+    )
+    np.testing.assert_array_equal(
+        back.quats.detach().numpy(), np.stack([v[f"rot_{i}"] for i in range(4)], 1)
+    )
+    np.testing.assert_array_equal(back.opacity_logits.detach().numpy(), v["opacity"])
+    assert not back.is_key.any()
+    (tmp_path / "mesh.ply").write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 1\n"
+        b"property float x\nproperty float y\nproperty float z\nend_header\n"
+        + bytes(12)
+    )
+    with pytest.raises(ValueError, match="not a 3DGS PLY, it lacks"):
+        read_gaussians_ply(tmp_path / "mesh.ply")

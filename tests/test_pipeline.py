@@ -155,7 +155,8 @@ def test_inspect_and_export_cli(e2e_workspace, e2e_map, tmp_path):
     lm = Workspace.open(e2e_workspace[0]).load_arrays("landmarks")
     assert len(model) == E2E_CONFIG_OVERRIDES["landmarks"]
     assert np.allclose(model.means.detach().numpy(), lm["xyz"], atol=1e-6)
-    header = ply.read_bytes()[:600].decode("ascii", "replace")
+    raw = ply.read_bytes()
+    header = raw[: raw.index(b"end_header")].decode("ascii")
     for prop in ("f_dc_0", "opacity", "scale_0", "rot_0", "landmark_score"):
         assert f"property float {prop}\n" in header
 
