@@ -41,6 +41,10 @@ CASES = {
     "scenes7": Case(data.write_scenes7, data.read_scenes7, SMALL, 1000, BOTH, False),
     "tum": Case(data.write_tum, data.read_tum, SMALL, 5000, ONE, False, False),
     "scannet": Case(data.write_scannet, data.read_scannet, VGA, 1000, ONE, True),
+    "nerfstudio": Case(
+        data.write_nerfstudio, data.read_nerfstudio, SMALL, 1000, BOTH, False, False
+    ),
+    "colmap": Case(data.write_colmap, data.read_colmap, SMALL, 1000, ONE, False, False),
 }
 
 
@@ -94,7 +98,7 @@ def test_open_dataset_explains_what_it_found(tmp_path):
     with pytest.raises(data.DatasetFormatError, match="does not exist"):
         data.open_dataset(tmp_path / "missing")
     with pytest.raises(ValueError, match="format must be 'auto' or one of"):
-        data.open_dataset(tmp_path, format="colmap")
+        data.open_dataset(tmp_path, format="blender")
 
 
 def test_open_dataset_parent_with_several_scenes_and_interrupted_writes(tmp_path):

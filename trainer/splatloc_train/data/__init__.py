@@ -4,8 +4,10 @@
 handle one layout each (round trips are exact up to each format's quantization).
 """
 
+from .colmap import read_colmap, write_colmap
 from .detect import FORMATS, open_dataset
 from .fileio import DatasetFormatError
+from .nerfstudio import read_nerfstudio, write_nerfstudio
 from .niceslam import read_niceslam, write_niceslam
 from .replica import read_replica, write_replica
 from .scannet import read_scannet, write_scannet
@@ -21,12 +23,16 @@ __all__ = [
     "Frame",
     "Sequence",
     "open_dataset",
+    "read_colmap",
+    "read_nerfstudio",
     "read_niceslam",
     "read_replica",
     "read_scannet",
     "read_scenes7",
     "read_scenes12",
     "read_tum",
+    "write_colmap",
+    "write_nerfstudio",
     "write_niceslam",
     "write_replica",
     "write_scannet",

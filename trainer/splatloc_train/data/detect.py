@@ -6,7 +6,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import niceslam, replica, scannet, scenes7, scenes12, tum
+from . import colmap, nerfstudio, niceslam, replica, scannet, scenes7, scenes12, tum
 from .fileio import PARTIAL_SUFFIX, DatasetFormatError, existing_dir
 from .sequence import Dataset
 
@@ -30,6 +30,10 @@ FORMATS: dict[str, Format] = {
     "scenes7": Format(scenes7.looks_like, scenes7.read_scenes7, scenes7.EXPECTS),
     "tum": Format(tum.looks_like, tum.read_tum, tum.EXPECTS),
     "scannet": Format(scannet.looks_like, scannet.read_scannet, scannet.EXPECTS),
+    "nerfstudio": Format(
+        nerfstudio.looks_like, nerfstudio.read_nerfstudio, nerfstudio.EXPECTS
+    ),
+    "colmap": Format(colmap.looks_like, colmap.read_colmap, colmap.EXPECTS),
 }
 """Format name (the ``format`` argument and ``Dataset.format``) -> layout."""
 

@@ -16,9 +16,10 @@ one "train" sequence of fully valid frames (TUM has no test split of its own).
 
 The camera is, in order: the ``camera`` argument, ``meta.json`` beside the files,
 the freiburg1/2/3 calibration picked from the folder name, ROS's default
-525/525/319.5/239.5. Simplification: lens distortion is ignored (fr1 has
-k1 = 0.26, fr2 k1 = 0.23; fr3 images are already undistorted), which costs up to a
-few pixels at the image corners of fr1/fr2.
+525/525/319.5/239.5. When the camera comes from the folder name, the frames are
+undistorted on read with that sensor's published OpenCV coefficients (fr1 k1 = 0.26,
+fr2 k1 = 0.23; fr3 images are already undistorted; :mod:`.undistort`), colour and
+the registered depth alike; ``undistort=False`` reads the stored frames.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ from .fileio import (
     write_image,
 )
 from .sequence import Dataset, Sequence
+from .undistort import Distortion, undistorted
 
 DEPTH_SCALE = 5000.0
 ROS_DEFAULT = Camera(525.0, 525.0, 319.5, 239.5, 640, 480)
@@ -60,6 +62,12 @@ FREIBURG = {
     3: Camera(535.4, 539.2, 320.1, 247.6, 640, 480),
 }
 """Calibrations from the TUM file-formats page, by freiburg sensor number."""
+FREIBURG_DISTORTION = {
+    1: Distortion(0.2624, -0.9531, -0.0054, 0.0026, 1.1633),
+    2: Distortion(0.2312, -0.7849, -0.0033, -0.0001, 0.9172),
+    3: Distortion(),
+}
+"""Their distortion (d0..d4 = k1, k2, p1, p2, k3), same page."""
 EXPECTS = "rgb.txt, depth.txt and groundtruth.txt (with rgb/ and depth/ images)"
 _HEADER = {
     "rgb.txt": "# color images\n# file: 'splatloc'\n# timestamp filename\n",
@@ -78,10 +86,16 @@ def looks_like(path: Path) -> bool:
     )
 
 
+def freiburg_sensor(root: Path) -> int | None:
+    """The freiburg sensor number (1-3) the folder name gives, if any."""
+    m = re.search(r"(?:freiburg|fr)([123])", root.resolve().name.lower())
+    return int(m.group(1)) if m else None
+
+
 def default_camera(root: Path) -> Camera:
     """The freiburg calibration named by the folder, else ROS's default."""
-    m = re.search(r"(?:freiburg|fr)([123])", root.resolve().name.lower())
-    return FREIBURG[int(m.group(1))] if m else ROS_DEFAULT
+    n = freiburg_sensor(root)
+    return FREIBURG[n] if n else ROS_DEFAULT
 
 
 def read_list(
@@ -141,7 +155,11 @@ def associate(
 
 
 def read_tum(
-    root: Path | str, *, camera: Camera | None = None, max_difference: float = 0.02
+    root: Path | str,
+    *,
+    camera: Camera | None = None,
+    max_difference: float = 0.02,
+    undistort: bool = True,
 ) -> Dataset:
     """Read a TUM RGB-D sequence as one "train" sequence of associated frames."""
     root = existing_dir(root)
@@ -170,6 +188,9 @@ def read_tum(
         scale,
     )
     seq = Sequence(tuple(names[i] for i in i_rgb), T_wc, camera or cam, loader)
+    sensor = freiburg_sensor(root)
+    if undistort and camera is None and sensor and not (root / META_FILE).is_file():
+        seq = undistorted(seq, FREIBURG_DISTORTION[sensor])
     return Dataset(root, "tum", {"train": seq})
 
 
