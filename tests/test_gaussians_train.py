@@ -260,7 +260,9 @@ def test_render_comparison_png(tmp_path):
     images = [np.zeros((CAM.height, CAM.width, 3), np.uint8)] * 2
     save_render_comparison(tmp_path / "cmp.png", renders, images)
     png = cv2.imread(str(tmp_path / "cmp.png"))
-    assert png.shape == (2 * CAM.height, 3 * CAM.width, 3)
+    # a header band naming the columns, two rows, and the score's colour bar
+    assert png.shape[0] > 2 * CAM.height and png.shape[1] > 3 * CAM.width
+    assert png.shape[2] == 3
 
 
 def test_bad_input_is_named(tmp_path):

@@ -123,6 +123,8 @@ def run(
         "map": str(map_path),
         "map_bytes": map_path.stat().st_size,
         "frames": len(idx),
+        "split": split,
+        "split_frames": len(seq),
         "startup": start,
         "peak_rss_mb": peak_resident_bytes() / 2**20,
         "rss_before_mb": rss0 / 2**20,
@@ -264,7 +266,12 @@ def plot_latency_accuracy(s: dict, path: Path) -> None:
         ax.annotate(f"{k} kpts", (x, y), textcoords="offset points", xytext=(6, -10))
     ax.set_xlabel("end-to-end latency, median (bar to p90), ms")
     ax.set_ylabel("recall at 2 cm / 2 deg, %")
-    ax.set_title("Latency vs accuracy over the keypoint budget")
+    ax.set_title(
+        f"Latency vs accuracy over the keypoint budget\n{s['frames']} of the "
+        f"{s.get('split_frames', '?')} {s.get('split', 'test')} frames (accuracy "
+        f"tables: all {s.get('split_frames', '?')})",
+        fontsize=10,
+    )
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)

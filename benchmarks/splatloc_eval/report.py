@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from splatloc_rt.camera import Camera
+from splatloc_rt.geometry import pose_error
 
 
 def _plt():
@@ -80,7 +81,9 @@ def _cube(centre: np.ndarray, size: float) -> tuple[np.ndarray, list[tuple[int, 
     return pts, edges
 
 
-def _draw_object(canvas, camera: Camera, cam_from_world, centre, size, color) -> None:
+def _draw_object(
+    canvas, camera: Camera, cam_from_world, centre, size, color, thickness: int = 2
+) -> None:
     pts, edges = _cube(centre, size)
     pc = pts @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
     if np.any(pc[:, 2] <= 0.05):
@@ -92,7 +95,7 @@ def _draw_object(canvas, camera: Camera, cam_from_world, centre, size, color) ->
             tuple(np.round(uv[a]).astype(int)),
             tuple(np.round(uv[b]).astype(int)),
             color,
-            2,
+            thickness,
             cv2.LINE_AA,
         )
     o = uv[0]
@@ -121,36 +124,28 @@ def ar_overlay(
     path: Path,
     size: float = 0.3,
 ) -> None:
-    """Side by side: the virtual cube placed at ``anchor`` (world) drawn with the
-    estimated pose (left, cyan) and the ground-truth pose (right, magenta)."""
-    left = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
-    right = left.copy()
+    """The virtual cube placed at ``anchor`` (world) drawn twice on the same frame:
+    with the ground-truth pose (magenta, thick) and on top of it with the estimated
+    pose (cyan, thin), so a pose error shows as the two wireframes parting; the
+    legend names the error in cm / deg."""
+    canvas = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    _draw_object(canvas, camera, gt_cam_from_world, anchor, size, (255, 0, 255), 4)
     if est_cam_from_world is not None:
-        _draw_object(left, camera, est_cam_from_world, anchor, size, (255, 220, 0))
+        _draw_object(canvas, camera, est_cam_from_world, anchor, size, (255, 220, 0), 1)
+        dt, dr = pose_error(est_cam_from_world, gt_cam_from_world)
+        legend = [
+            ("ground truth", (255, 0, 255)),
+            (f"estimated: {100 * dt:.2f} cm, {dr:.2f} deg off", (255, 220, 0)),
+        ]
     else:
-        cv2.putText(
-            left,
-            "not localized",
-            (10, 30),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.8,
-            (0, 0, 255),
-            2,
-            cv2.LINE_AA,
-        )
-    _draw_object(right, camera, gt_cam_from_world, anchor, size, (255, 0, 255))
-    for img, text in ((left, "estimated pose"), (right, "ground truth")):
-        cv2.putText(
-            img,
-            text,
-            (10, img.shape[0] - 12),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.6,
-            (255, 255, 255),
-            2,
-            cv2.LINE_AA,
-        )
-    save_small(path, np.concatenate([left, right], axis=1))
+        legend = [("ground truth", (255, 0, 255)), ("not localized", (0, 0, 255))]
+    scale = max(0.6, canvas.shape[1] / 640)
+    for k, (text, color) in enumerate(legend):
+        y = int(28 * scale * (k + 1))
+        for col, thick in (((0, 0, 0), 4), (color, 2)):  # outlined, readable on any
+            cv2.putText(canvas, text, (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale,
+                        col, thick, cv2.LINE_AA)  # fmt: skip
+    save_small(path, canvas)
 
 
 def table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
