@@ -155,7 +155,8 @@ def test_inspect_and_export_cli(e2e_workspace, e2e_map, tmp_path):
     lm = Workspace.open(e2e_workspace[0]).load_arrays("landmarks")
     assert len(model) == E2E_CONFIG_OVERRIDES["landmarks"]
     assert np.allclose(model.means.detach().numpy(), lm["xyz"], atol=1e-6)
-    header = ply.read_bytes()[:600].decode("ascii", "replace")
+    raw = ply.read_bytes()
+    header = raw[: raw.index(b"end_header")].decode("ascii")
     for prop in ("f_dc_0", "opacity", "scale_0", "rot_0", "landmark_score"):
         assert f"property float {prop}\n" in header
 
@@ -219,9 +220,12 @@ def test_train_config_names_bad_combinations(tmp_path, capsys):
     with pytest.raises(ValueError, match="landmark_selection must be"):
         TrainConfig(landmark_selection="random")
     TrainConfig(gaussians="fast-noreg", landmark_score="learned")  # the ablation
-    with pytest.raises(SystemExit):
-        train_main([str(tmp_path), str(tmp_path / "ws"), "--landmark-score", "learned"])
-    assert "--gaussians fast" in capsys.readouterr().err
+    code = train_main(
+        [str(tmp_path), str(tmp_path / "ws"), "--landmark-score", "learned"]
+    )
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "--gaussians fast" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "ws").exists()
 
 
