@@ -71,6 +71,12 @@ def parser() -> argparse.ArgumentParser:
         "preset and seed are the same for every --overlap, so a map made from the "
         "full scene evaluates on it",
     )
+    p.add_argument(
+        "--twins",
+        action="store_true",
+        help="deliberate twins: the first room's furniture and posters are copied "
+        "into the other rooms where they fit (presets with several rooms)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -89,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
             overlap=args.overlap,
             test_only=args.test_only,
             progress=not args.quiet,
+            twins=args.twins,
         )
     except (ValueError, FileExistsError, RuntimeError) as e:
         print(f"splatloc-synth: error: {e}", file=sys.stderr)

@@ -87,6 +87,7 @@ def build(
     size: tuple[int, int] | None = None,
     overlap: str | None = None,
     with_coverage: bool = True,
+    twins: bool = False,
 ) -> SynthScene:
     """Draw the scene and both trajectories; frames are rendered later, on access.
 
@@ -94,9 +95,17 @@ def build(
     overrides the preset's train/test overlap ("high", "replica", "low", or
     "viewpoint": test views up to 4x closer/farther and 45 degrees off the training
     views, :mod:`.viewpoint`). meta.json records every test frame's coverage and
-    viewpoint change (:class:`~.coverage.ViewChange`).
+    viewpoint change (:class:`~.coverage.ViewChange`). ``twins`` copies the first
+    room's furniture and posters into the other rooms (``LayoutConfig.twins``).
     """
     preset = get_preset(preset)
+    if twins:
+        if preset.layout.rooms < 2:
+            raise ValueError(
+                f"twins needs a preset with several rooms (apartment), got "
+                f"{preset.name!r} with {preset.layout.rooms}"
+            )
+        preset = replace(preset, layout=replace(preset.layout, twins=True))
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     if depth_noise not in DEPTH_NOISE:
@@ -141,6 +150,7 @@ def build(
         "preset": preset.name,
         "seed": int(seed),
         "overlap": overlap,
+        "twins": preset.layout.twins,
         "depth_noise": depth_noise,
         "supersample": preset.supersample,
         "world": "z up, metres; traj_w_c rows are T_wc with OpenCV camera axes",
@@ -166,6 +176,7 @@ def generate(
     overlap: str | None = None,
     test_only: bool = False,
     progress: bool = False,
+    twins: bool = False,
 ) -> dict:
     """Build a scene and write it to ``out`` in the Semantic-NeRF Replica layout plus
     meta.json. Returns a summary: path, frames, size, seconds per frame.
@@ -174,7 +185,9 @@ def generate(
     seed do not depend on ``overlap``, so a map of the full scene evaluates on it.
     """
     t0 = time.perf_counter()
-    synth = build(preset, seed, depth_noise=depth_noise, size=size, overlap=overlap)
+    synth = build(
+        preset, seed, depth_noise=depth_noise, size=size, overlap=overlap, twins=twins
+    )
     t1 = time.perf_counter()
     splits = {"test": synth.splits["test"]} if test_only else synth.splits
     path = write_replica(out, splits, meta=synth.meta, progress=progress)

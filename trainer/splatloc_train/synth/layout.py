@@ -50,6 +50,12 @@ class LayoutConfig:
     """Share of walls and box faces painted plain (low texture); ceilings always are."""
     keep_free: float = 0.9
     """Radius of the furniture-free disc at each room centre, metres."""
+    twins: bool = False
+    """Deliberate twins: every room after the first gets copies (same size, same
+    textures, same place relative to the room's -x corner) of the first room's
+    furniture and of its posters on the y = 0 and y = depth walls, where they fit;
+    the rest of each room (walls, floor, its other furniture and posters) stays its
+    own. Repeated objects a room apart are what fools an inlier count."""
 
 
 @dataclass(frozen=True)
@@ -272,6 +278,9 @@ def build_scene(cfg: LayoutConfig, atlas: Atlas, rng: np.random.Generator) -> Sc
         half_t += [ht, ht]
     boxes: list[np.ndarray] = []
     posters = 0
+    spans: list[tuple[int, int, int]] = []  # room 0 boxes: quad range, wall side
+    twin_src: dict = {}
+    twins_placed = 0
     for r in range(R):
         xa = x_edges[r] + (ht if r > 0 else 0.0)
         xb = x_edges[r + 1] - (ht if r < R - 1 else 0.0)
@@ -321,8 +330,27 @@ def build_scene(cfg: LayoutConfig, atlas: Atlas, rng: np.random.Generator) -> Sc
             for y in (y0, y1):
                 bld.add((x - ht, y, 0), (2 * ht, 0, 0), (0, 0, dh), mat, r, obj)
             bld.add((x - ht, y0, dh), (2 * ht, 0, 0), (0, dw, 0), mat, r, obj)
-        boxes += _furnish(bld, cfg, rng, r, xa, xb, D, door_y)
+        if cfg.twins and r > 0:
+            dx = xa - x_edges[0]
+            got, taken = _copy_twins(bld, twin_src, dx, r, xa, xb, D, door_y, cfg)
+            boxes += [b for b, _ in got]
+            twins_placed += len(got) + sum(len(v) for v in taken.values())
+            boxes += _furnish(
+                bld, cfg, rng, r, xa, xb, D, door_y, placed=[f for _, f in got]
+            )
+            posters += _posters(bld, cfg, rng, r, room_walls, H, taken=taken)
+            continue
+        q0 = len(bld.p0)
+        room_boxes = _furnish(bld, cfg, rng, r, xa, xb, D, door_y, spans=spans)
+        boxes += room_boxes
+        q1 = len(bld.p0)
         posters += _posters(bld, cfg, rng, r, room_walls, H)
+        if r == 0:
+            twin_src = {
+                "boxes": list(zip(room_boxes, spans, strict=True)),
+                "posters": (q1, len(bld.p0)),
+                "furniture": (q0, q1),
+            }
     quads, materials, obj_id = bld.build()
     lights = _lights(cfg, rng, x_edges, D, H)
     plan = FloorPlan(
@@ -342,13 +370,14 @@ def build_scene(cfg: LayoutConfig, atlas: Atlas, rng: np.random.Generator) -> Sc
         "posters": posters,
         "lights": len(lights.position),
     }
+    if cfg.twins:
+        summary["twins"] = twins_placed
     return Scene(quads, materials, atlas, lights, obj_id, plan, summary)
 
 
-def _furnish(bld, cfg, rng, r, xa, xb, D, door_y) -> list[np.ndarray]:
-    """Non-overlapping cuboids, mostly against walls, off the centre and doorways."""
-    centre = np.array([(xa + xb) / 2, D / 2])
-    keep_out = []  # footprints that must stay free: doorway corridors
+def _keep_out(cfg, r, xa, xb, door_y) -> list[np.ndarray]:
+    """Footprints that must stay free in room r: its doorway corridors."""
+    keep_out = []
     for i in (r - 1, r):
         if 0 <= i < len(door_y):
             x = xa if i == r - 1 else xb
@@ -357,10 +386,74 @@ def _furnish(bld, cfg, rng, r, xa, xb, D, door_y) -> list[np.ndarray]:
                     np.array([x, door_y[i]]), np.array([1.2, cfg.door_width]), 0.0
                 )
             )
-    placed: list[np.ndarray] = []
+    return keep_out
+
+
+def _fits(fp, c, cfg, xa, xb, D, keep_out, placed) -> bool:
+    """A furniture footprint inside the room, off its centre, corridors and others."""
+    centre = np.array([(xa + xb) / 2, D / 2])
+    margin = 0.015
+    return not (
+        fp[:, 0].min() < xa + margin
+        or fp[:, 0].max() > xb - margin
+        or fp[:, 1].min() < margin
+        or fp[:, 1].max() > D - margin
+        or np.min(np.linalg.norm(fp - centre, axis=1)) < cfg.keep_free
+        or np.linalg.norm(c - centre) < cfg.keep_free + 0.3
+        or not all(_separated(fp, k, 0.0) for k in keep_out)
+        or not all(_separated(fp, p, 0.05) for p in placed)
+    )
+
+
+def _copy_twins(bld, src, dx, r, xa, xb, D, door_y, cfg):
+    """Copy the first room's furniture (free-standing or against a y wall) and its
+    posters on the y walls, shifted by dx along x, where they fit in room r.
+    Returns ([(box row, footprint)], poster intervals taken per wall)."""
+    keep_out = _keep_out(cfg, r, xa, xb, door_y)
+    shift = np.array([dx, 0.0, 0.0])
+    got: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def copy(q0, q1):
+        objs: dict[int, int] = {}
+        for q in range(q0, q1):
+            o = objs.setdefault(bld.obj[q], bld.new_object())
+            bld.add(bld.p0[q] + shift, bld.eu[q], bld.ev[q], bld.mats[q], r, o)
+
+    for box, (q0, q1, side) in src["boxes"]:
+        if side in (1, 3):  # against an x wall: would stand in the open, back-less
+            continue
+        row = box.copy()
+        row[0] += dx
+        fp = _footprint(row[:2], row[2:4], row[4])
+        if _fits(fp, row[:2], cfg, xa, xb, D, keep_out, [f for _, f in got]):
+            copy(q0, q1)
+            got.append((row, fp))
+    taken: dict[int, list[tuple[float, float]]] = {}
+    for q in range(*src["posters"]):
+        p0, eu = bld.p0[q], bld.eu[q]
+        if abs(eu[1]) > 1e-9 or abs(eu[2]) > 1e-9:
+            continue  # on an x wall
+        x0, x1 = sorted((p0[0] + dx, p0[0] + eu[0] + dx))
+        if x0 < xa + 0.2 or x1 > xb - 0.2:
+            continue
+        k = 0 if p0[1] < D / 2 else 1  # wall 0 runs +x from xa, wall 1 -x from xb
+        iv = (x0 - xa, x1 - xa) if k == 0 else (xb - x1, xb - x0)
+        copy(q, q + 1)
+        taken.setdefault(k, []).append((iv[0] - 0.05, iv[1] + 0.05))
+    return got, taken
+
+
+def _furnish(
+    bld, cfg, rng, r, xa, xb, D, door_y, placed=None, spans=None
+) -> list[np.ndarray]:
+    """Non-overlapping cuboids, mostly against walls, off the centre and doorways.
+    ``placed``: footprints already in the room (they count towards the number);
+    ``spans`` collects (first quad, end quad, wall side or -1) per box."""
+    keep_out = _keep_out(cfg, r, xa, xb, door_y)
+    placed = list(placed or [])
     out = []
-    n = int(rng.integers(cfg.furniture[0], cfg.furniture[1] + 1))
-    for _ in range(n * 30):
+    n = int(rng.integers(cfg.furniture[0], cfg.furniture[1] + 1)) - len(placed)
+    for _ in range(max(n, 0) * 30):
         if len(out) == n:
             break
         half = np.array([rng.uniform(0.2, 0.8), rng.uniform(0.15, 0.4)])
@@ -370,6 +463,7 @@ def _furnish(bld, cfg, rng, r, xa, xb, D, door_y) -> list[np.ndarray]:
             )
         )
         against_wall = rng.random() < 0.8
+        side = -1
         if against_wall:  # its -y face towards the wall
             side = int(rng.integers(4))
             jitter = rng.normal(0, np.radians(3))
@@ -388,18 +482,9 @@ def _furnish(bld, cfg, rng, r, xa, xb, D, door_y) -> list[np.ndarray]:
             yaw = rng.uniform(0, np.pi)
             c = np.array([rng.uniform(xa + 0.8, xb - 0.8), rng.uniform(0.8, D - 0.8)])
         fp = _footprint(c, half, yaw)
-        margin = 0.015
-        if (
-            fp[:, 0].min() < xa + margin
-            or fp[:, 0].max() > xb - margin
-            or fp[:, 1].min() < margin
-            or fp[:, 1].max() > D - margin
-            or np.min(np.linalg.norm(fp - centre, axis=1)) < cfg.keep_free
-            or np.linalg.norm(c - centre) < cfg.keep_free + 0.3
-            or not all(_separated(fp, k, 0.0) for k in keep_out)
-            or not all(_separated(fp, p, 0.05) for p in placed)
-        ):
+        if not _fits(fp, c, cfg, xa, xb, D, keep_out, placed):
             continue
+        q_first = len(bld.p0)
         placed.append(fp)
         out.append(np.array([c[0], c[1], half[0], half[1], yaw]))
         bld.box(c, half, yaw, 0.0, h, r, cfg.plain_fraction, back=not against_wall)
@@ -424,12 +509,15 @@ def _furnish(bld, cfg, rng, r, xa, xb, D, door_y) -> list[np.ndarray]:
                 0.0,
                 0.9,
             )
+        if spans is not None:
+            spans.append((q_first, len(bld.p0), side))
     return out
 
 
-def _posters(bld, cfg, rng, r, room_walls, H) -> int:
-    """Photo quads 1 cm in front of the walls, not over doorways or each other."""
-    taken: dict[int, list[tuple[float, float]]] = {}
+def _posters(bld, cfg, rng, r, room_walls, H, taken=None) -> int:
+    """Photo quads 1 cm in front of the walls, not over doorways or each other
+    (``taken``: intervals per wall already covered)."""
+    taken = {k: list(v) for k, v in (taken or {}).items()}
     n = int(rng.integers(cfg.posters[0], cfg.posters[1] + 1))
     count = 0
     for _ in range(n * 20):
