@@ -25,6 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .accept import AcceptConfig, KeyframeIndex, assess
 from .camera import Camera
 from .cull import in_frustum, limit, visible_from_keyframes
 from .decode import DescriptorSource
@@ -34,7 +35,7 @@ from .graph_check import check_decoder
 from .mapfile import MapFile
 from .match import match_descriptors, match_guided
 from .memory import resident_bytes
-from .pnp import PnPOptions, estimate_pose, rejection_reason
+from .pnp import PnPOptions, estimate_pose
 from .retrieval import rank, vlad
 
 
@@ -80,6 +81,13 @@ class LocalizerOptions:
     keeps many matches, so right poses on the room scene have 0.12-0.6)."""
     max_reprojection_error_px: float = 2.5
     """Largest mean inlier reprojection error to accept a pose."""
+    min_confidence: float = AcceptConfig.min_confidence
+    """Smallest ``LocalizeResult.confidence`` accepted (0: only the three rules above
+    and the ambiguity test); see :mod:`splatloc_rt.accept`."""
+    ambiguity_ratio: float = AcceptConfig.ambiguity_ratio
+    """A pose far from the first with this share of its inliers (RANSAC on the
+    matches the first does not explain) flags the frame ambiguous and rejects it
+    (> 1 disables the test)."""
     threads: int = 2
     """Threads for onnxruntime (intra-op) and OpenCV."""
     memory_arena: bool = True
@@ -113,6 +121,15 @@ class LocalizerOptions:
                 raise ValueError(f"LocalizerOptions.{name} must be >= 1")
         if not 0 <= self.min_inlier_ratio <= 1:
             raise ValueError("LocalizerOptions.min_inlier_ratio must be in [0, 1]")
+        if not 0 <= self.min_confidence <= 1:
+            raise ValueError(
+                "LocalizerOptions.min_confidence must be in [0, 1] (0: rules only)"
+            )
+        if not (math.isfinite(self.ambiguity_ratio) and self.ambiguity_ratio > 0):
+            raise ValueError(
+                "LocalizerOptions.ambiguity_ratio must be a finite number > 0 "
+                "(> 1 disables the second-hypothesis test)"
+            )
         if not self.ransac_threshold_px > 0:
             raise ValueError("LocalizerOptions.ransac_threshold_px must be > 0")
         for name in ("latency_budget_ms", "memory_budget_mb"):
@@ -146,6 +163,18 @@ class LocalizeResult:
     """True when budgets cut keypoints/candidates for this frame."""
     inliers: np.ndarray | None = field(default=None, repr=False)
     """(num_matches, 4) float32 rows (u, v, landmark id, inlier) for drawing."""
+    confidence: float = 0.0
+    """Calibrated probability in [0, 1] that the pose is within 5 cm / 5 deg
+    (:mod:`splatloc_rt.accept`; fitted on scenes the reported tests never see). Set
+    for rejected hypotheses too; 0 when PnP found none."""
+    ambiguous: bool = False
+    """True when a second pose far from this one had comparable support (a twin
+    place or repeated object): the frame is rejected, whatever the inlier count."""
+    evidence: dict[str, float] = field(default_factory=dict, repr=False)
+    """The acceptance evidence (:data:`splatloc_rt.accept.FEATURES` and more)."""
+    hypothesis_from_world: np.ndarray | None = field(default=None, repr=False)
+    """The pose PnP found, also when it was rejected (None: no pose). For
+    evaluation curves only: a rejected hypothesis must not anchor content."""
 
     @property
     def quat_wxyz(self) -> np.ndarray:
@@ -229,6 +258,17 @@ class Localizer:
             iterations=o.ransac_iterations,
             confidence=o.ransac_confidence,
             backend=o.pnp_backend,
+        )
+        self._accept = AcceptConfig(
+            min_inliers=o.min_inliers,
+            min_inlier_ratio=o.min_inlier_ratio,
+            max_reprojection_error_px=o.max_reprojection_error_px,
+            min_confidence=o.min_confidence,
+            ambiguity_ratio=o.ambiguity_ratio,
+        )
+        kf = map_file.keyframes
+        self._kf_index = KeyframeIndex.from_poses(
+            kf.camera_to_world, kf.visible_offsets, kf.visible_indices
         )
         self.map_budgets = b
         """The map's suggested budgets (informational; options decide)."""
@@ -451,6 +491,7 @@ class Localizer:
                 **{k: v for k, v in common.items() if k != "num_keypoints"},
             )
         o = self.options
+        qi0, li0 = qi, li  # first-round matches: the second hypothesis runs on them
         with timer.stage("pnp"):
             pnp = estimate_pose(
                 kp[qi],
@@ -463,20 +504,26 @@ class Localizer:
                 pnp, qi, li = self._guided(pnp, qi, li, kp, desc, lm_desc, ids, cam)
             common["num_matches"] = len(qi)
         rows = np.c_[kp[qi], ids[li], pnp.inlier_mask].astype(np.float32)
-        reason = rejection_reason(
-            pnp,
-            len(qi),
-            min_inliers=o.min_inliers,
-            min_inlier_ratio=o.min_inlier_ratio,
-            max_reprojection_error_px=o.max_reprojection_error_px,
-        )
-        if reason:
+        with timer.stage("accept"):
+            verdict = assess(
+                pnp, kp[qi], ids[li], self._xyz, cam, self._accept, self._pnp,
+                keyframes=self._kf_index, retrieved=retrieved,
+                first_points2d=kp[qi0], first_landmark_ids=ids[li0],
+            )  # fmt: skip
+        judged = {
+            "confidence": verdict.confidence,
+            "ambiguous": verdict.ambiguous,
+            "evidence": verdict.evidence,
+            "hypothesis_from_world": pnp.cam_from_world if pnp.success else None,
+        }
+        if verdict.reason:
             res = fail(
-                reason,
+                verdict.reason,
                 **{k: v for k, v in common.items() if k != "num_keypoints"},
                 num_inliers=pnp.num_inliers,
                 reprojection_error_px=pnp.reprojection_error_px,
                 inliers=rows,
+                **judged,
             )
             return res
         return self._finish(
@@ -490,6 +537,7 @@ class Localizer:
                 degraded=degraded,
                 inliers=rows,
                 **common,
+                **judged,
             )
         )
 

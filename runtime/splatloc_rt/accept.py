@@ -1,0 +1,315 @@
+"""Accept or reject a pose: a wrong pose is worse than none.
+
+One function, :func:`assess`, for every localizer (ours and the SIFT baseline), so that
+acceptance is the same everywhere. Given the pose PnP found (hypothesis A), its
+matches and the map's keyframes, it measures evidence that does not follow from the
+inlier count alone and returns a reason (empty: accept), a ``confidence`` in [0, 1]
+and an ``ambiguous`` flag:
+
+- **floor** (today's rules, :func:`splatloc_rt.pnp.rejection_reason`): >= 30 inliers,
+  inlier ratio >= 0.1, mean reprojection error <= 2.5 px;
+- **coverage**: share of the cells of an 8 x 6 image grid that hold an inlier (a wrong
+  pose explains a clustered patch: one poster, one noisy blob);
+- **second hypothesis**: RANSAC again on the first-round (nearest-neighbour) matches
+  that pose A does not explain; a pose B farther than ``ambiguity_distance_m`` or
+  ``ambiguity_angle_deg`` from A with at least ``ambiguity_ratio`` of A's support makes
+  the frame ``ambiguous`` (two places fit: a twin) and it is rejected;
+- **keyframe visibility**: the mapping keyframes nearest to pose A predict which
+  landmarks it sees; ``keyframe_agreement`` is the share of inliers among them and
+  ``predicted_recall`` the share of those predicted in the image that are inliers
+  (a pose on a twin predicts the twin's surroundings, which are not matched);
+- **retrieval agreement**: whether a retrieved keyframe is among those nearest pose A;
+- **reprojection**: mean inlier reprojection error over the RANSAC threshold (poses
+  fitted to repeated texture elsewhere leave larger residuals than right ones).
+
+``confidence`` is a logistic model of that evidence (Platt scaling), fitted on
+calibration data the test sets never see (``benchmarks/rejection.py --fit``, README
+"Rejection"): the estimated probability that the pose is within 5 cm / 5 deg. A pose
+is accepted when the floor holds, it is not ambiguous and ``confidence >=
+min_confidence``. Cost: one extra RANSAC on the unexplained matches (capped at
+``second_iterations``) plus O(matches + visible landmarks) numpy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .camera import Camera
+from .pnp import PnPOptions, PnPResult, estimate_pose, rejection_reason
+from .pnp import reprojection_errors as _residuals
+
+FEATURES: tuple[str, ...] = (
+    "log_inliers",
+    "inlier_ratio",
+    "coverage",
+    "second_ratio",
+    "keyframe_agreement",
+    "predicted_recall",
+    "retrieval_agrees",
+    "reprojection",
+)
+"""Names of the evidence the confidence model weighs, in the order of ``weights``."""
+
+DEFAULT_WEIGHTS: tuple[float, ...] = (
+    -0.685,
+    -0.125,
+    8.222,
+    -0.299,
+    -1.329,
+    -0.518,
+    4.732,
+    1.543,
+    -9.996,
+)
+"""Intercept then one weight per :data:`FEATURES` entry, fitted on calibration runs
+only (the room's viewpoint split, another room seed 2 and 20 synthetic frames per kind;
+``python -m benchmarks.rejection fit``, README "Rejection"). Refit them when matching
+or PnP change what inlier ratios and reprojection errors look like."""
+
+
+@dataclass(frozen=True)
+class AcceptConfig:
+    """How a pose is accepted (every field validated; see the module docstring)."""
+
+    min_inliers: int = 30
+    """Fewest PnP inliers (floor)."""
+    min_inlier_ratio: float = 0.1
+    """Fewest inliers per match (floor)."""
+    max_reprojection_error_px: float = 2.5
+    """Largest mean inlier reprojection error (floor)."""
+    min_confidence: float = 0.5
+    """Smallest ``confidence`` accepted (0 keeps only the floor and ambiguity)."""
+    ambiguity_ratio: float = 0.5
+    """A second pose with at least this share of the first's inliers, far from it,
+    makes the frame ambiguous (> 1 disables the second-hypothesis test)."""
+    ambiguity_distance_m: float = 0.5
+    """Camera-centre distance beyond which the second pose is another place."""
+    ambiguity_angle_deg: float = 10.0
+    """Rotation beyond which the second pose is another view."""
+    second_iterations: int = 300
+    """RANSAC iterations of the second hypothesis."""
+    grid: tuple[int, int] = (8, 6)
+    """Cells (columns, rows) of the coverage grid."""
+    nearest_keyframes: int = 3
+    """Keyframes nearest to the pose that predict its visible landmarks."""
+    keyframe_angle_m_per_deg: float = 1.0 / 30.0
+    """Pose distance of keyframes: centre metres + this times the view angle."""
+    weights: tuple[float, ...] = DEFAULT_WEIGHTS
+    """Logistic intercept and weights over :data:`FEATURES`."""
+
+    def __post_init__(self) -> None:
+        def bad(name: str, want: str) -> ValueError:
+            return ValueError(
+                f"AcceptConfig.{name} must be {want}, got {getattr(self, name)!r}"
+            )
+
+        for name in ("min_inliers", "second_iterations", "nearest_keyframes"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or v < 1:
+                raise bad(name, "an integer >= 1")
+        for name in ("min_inlier_ratio", "min_confidence"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise bad(name, "in [0, 1]")
+        for name in (
+            "max_reprojection_error_px",
+            "ambiguity_ratio",
+            "ambiguity_distance_m",
+            "ambiguity_angle_deg",
+            "keyframe_angle_m_per_deg",
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise bad(name, "a finite number > 0")
+        if len(self.grid) != 2 or any(int(g) != g or g < 1 for g in self.grid):
+            raise bad("grid", "(columns, rows), integers >= 1")
+        if len(self.weights) != len(FEATURES) + 1 or not all(
+            math.isfinite(w) for w in self.weights
+        ):
+            raise bad("weights", f"{len(FEATURES) + 1} finite numbers")
+
+
+@dataclass(frozen=True)
+class KeyframeIndex:
+    """What the rule needs of the mapping keyframes: poses and visibility (CSR)."""
+
+    centres: np.ndarray = field(repr=False)
+    """(K, 3) camera centres in the world."""
+    axes: np.ndarray = field(repr=False)
+    """(K, 3) unit optical axes in the world."""
+    offsets: np.ndarray = field(repr=False)
+    """(K + 1,) CSR offsets into ``indices``."""
+    indices: np.ndarray = field(repr=False)
+    """Landmark ids each keyframe sees."""
+
+    @classmethod
+    def from_poses(cls, T_wc, offsets, indices) -> KeyframeIndex:
+        T = np.asarray(T_wc, np.float64).reshape(-1, 4, 4)
+        off = np.asarray(offsets, np.int64)
+        if len(off) != len(T) + 1:
+            raise ValueError(
+                f"offsets must have one entry per keyframe + 1 ({len(T) + 1}), "
+                f"got {len(off)}"
+            )
+        return cls(T[:, :3, 3].copy(), T[:, :3, 2].copy(), off, np.asarray(indices))
+
+    def nearest(self, cam_from_world: np.ndarray, k: int, m_per_deg: float):
+        """Ids of the k keyframes nearest a world-to-camera pose."""
+        R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
+        c, axis = -R.T @ t, R[2]
+        cosang = np.clip(self.axes @ axis, -1.0, 1.0)
+        d = np.linalg.norm(self.centres - c, axis=1)
+        d += m_per_deg * np.degrees(np.arccos(cosang))
+        k = min(k, len(d))
+        return np.argpartition(d, k - 1)[:k]
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """The verdict on one pose and the evidence behind it."""
+
+    reason: str
+    """Why the pose must not be reported; empty when it is accepted."""
+    confidence: float
+    """Estimated probability in [0, 1] that the pose is within 5 cm / 5 deg."""
+    ambiguous: bool
+    """A far-away second pose has comparable support (twin places)."""
+    evidence: dict[str, float]
+    """:data:`FEATURES` plus ``second_inliers``, ``second_distance_m``."""
+
+
+def _coverage(uv: np.ndarray, camera: Camera, grid: tuple[int, int]) -> float:
+    gx, gy = grid
+    cx = np.clip((uv[:, 0] / camera.width * gx).astype(np.int64), 0, gx - 1)
+    cy = np.clip((uv[:, 1] / camera.height * gy).astype(np.int64), 0, gy - 1)
+    return len(np.unique(cy * gx + cx)) / (gx * gy)
+
+
+def _pose_gap(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    ca = -a[:3, :3].T @ a[:3, 3]
+    cb = -b[:3, :3].T @ b[:3, 3]
+    cos = (np.trace(a[:3, :3] @ b[:3, :3].T) - 1) / 2
+    return float(np.linalg.norm(ca - cb)), float(
+        np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    )
+
+
+def confidence_of(evidence: dict[str, float], weights) -> float:
+    """Logistic of the evidence (``weights``: intercept, then per FEATURES)."""
+    z = weights[0] + sum(
+        w * evidence[f] for w, f in zip(weights[1:], FEATURES, strict=True)
+    )
+    return float(1.0 / (1.0 + math.exp(-max(min(z, 50.0), -50.0))))
+
+
+def assess(
+    pnp: PnPResult,
+    points2d: np.ndarray,
+    landmark_ids: np.ndarray,
+    landmarks: np.ndarray,
+    camera: Camera,
+    config: AcceptConfig,
+    pnp_options: PnPOptions,
+    *,
+    keyframes: KeyframeIndex | None = None,
+    retrieved: tuple[int, ...] = (),
+    first_points2d: np.ndarray | None = None,
+    first_landmark_ids: np.ndarray | None = None,
+) -> Assessment:
+    """Judge pose ``pnp`` estimated from the matches (``points2d`` (N, 2) pixels,
+    ``landmark_ids`` (N,) rows of ``landmarks`` (L, 3) world points).
+
+    ``first_*``: the nearest-neighbour matches before guided re-matching, on which
+    the second hypothesis runs (default: the same matches). ``keyframes`` enables the
+    visibility evidence (without it those features read 0).
+    """
+    cfg = config
+    n_match = len(points2d)
+    floor = rejection_reason(
+        pnp,
+        n_match,
+        min_inliers=cfg.min_inliers,
+        min_inlier_ratio=cfg.min_inlier_ratio,
+        max_reprojection_error_px=cfg.max_reprojection_error_px,
+    )
+    if not pnp.success:
+        return Assessment(floor, 0.0, False, {})
+    T = pnp.cam_from_world
+    inl = pnp.inlier_mask
+    n_in = int(inl.sum())
+    ev: dict[str, float] = {
+        "log_inliers": math.log(max(n_in, 1)),
+        "inlier_ratio": n_in / max(n_match, 1),
+        "coverage": _coverage(points2d[inl], camera, cfg.grid),
+        "reprojection": pnp.reprojection_error_px / pnp_options.threshold_px,
+    }
+    # second hypothesis on what pose A leaves unexplained
+    p2 = points2d if first_points2d is None else first_points2d
+    lid = landmark_ids if first_landmark_ids is None else first_landmark_ids
+    second, gap = 0, 0.0
+    if cfg.ambiguity_ratio <= 1.0:
+        p3 = landmarks[lid]
+        out = ~(_residuals(T, p2, p3, camera) < pnp_options.threshold_px)
+        if out.sum() >= cfg.min_inliers:
+            b = estimate_pose(
+                p2[out],
+                p3[out],
+                camera,
+                replace(pnp_options, iterations=cfg.second_iterations),
+            )
+            if b.success:
+                dist, ang = _pose_gap(T, b.cam_from_world)
+                if dist > cfg.ambiguity_distance_m or ang > cfg.ambiguity_angle_deg:
+                    second, gap = b.num_inliers, dist
+    ev["second_ratio"] = min(second / max(n_in, 1), 2.0)
+    # keyframe visibility and retrieval agreement
+    agree = recall = retr = 0.0
+    if keyframes is not None and len(keyframes.centres):
+        near = keyframes.nearest(T, cfg.nearest_keyframes, cfg.keyframe_angle_m_per_deg)
+        seen = np.unique(
+            np.concatenate(
+                [
+                    keyframes.indices[keyframes.offsets[k] : keyframes.offsets[k + 1]]
+                    for k in near
+                ]
+            )
+        ).astype(np.int64)
+        in_ids = np.unique(landmark_ids[inl])
+        hit = np.isin(in_ids, seen, assume_unique=True)
+        agree = float(hit.mean()) if len(in_ids) else 0.0
+        if len(seen):
+            pc = landmarks[seen].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+            uv, z = camera.project(pc)
+            inside = (
+                (z > 0)
+                & (uv[:, 0] >= 0)
+                & (uv[:, 0] <= camera.width - 1)
+                & (uv[:, 1] >= 0)
+                & (uv[:, 1] <= camera.height - 1)
+            )
+            n_pred = int(inside.sum())
+            if n_pred:
+                pred_hit = np.isin(seen[inside], in_ids, assume_unique=True).sum()
+                recall = float(pred_hit / n_pred)
+        retr = float(bool({int(k) for k in near} & set(retrieved)))
+    ev["keyframe_agreement"] = agree
+    ev["predicted_recall"] = recall
+    ev["retrieval_agrees"] = retr
+    conf = confidence_of(ev, cfg.weights)
+    ambiguous = second >= max(cfg.min_inliers, cfg.ambiguity_ratio * n_in)
+    ev["second_inliers"] = float(second)
+    ev["second_distance_m"] = gap
+    if floor:
+        reason = floor
+    elif ambiguous:
+        reason = (
+            f"ambiguous: a second pose {gap:.2f} m away has {second} inliers "
+            f"against {n_in} (>= ambiguity_ratio {cfg.ambiguity_ratio})"
+        )
+    elif conf < cfg.min_confidence:
+        reason = f"confidence {conf:.2f} < min_confidence {cfg.min_confidence}"
+    else:
+        reason = ""
+    return Assessment(reason, conf, ambiguous, ev)
