@@ -77,9 +77,9 @@ def evaluate_sequence(
             "r_err_deg": float("inf"),
             "gt_valid": f.valid,
         }
+        rec.update(judged_fields(res, f.T_wc if f.valid else None))
         if res.success and f.valid:
-            dt, dr = pose_error(res.cam_from_world, invert_pose(f.T_wc))
-            rec["t_err_m"], rec["r_err_deg"] = float(dt), float(dr)
+            rec["t_err_m"], rec["r_err_deg"] = rec["h_t_err_m"], rec["h_r_err_deg"]
         if res.success:
             rec["pose"] = res.to_hloc_line(f.name)
         records.append(rec)
@@ -96,12 +96,34 @@ def evaluate_sequence(
         "match",
         "pnp",
         "guided",
+        "accept",
         "total",
     ):
         ms = [r["timings_ms"][stage] for r in records if stage in r["timings_ms"]]
         if ms:
             summary[f"median_ms_{stage}"] = float(np.median(ms))
     return records, summary
+
+
+def judged_fields(res, T_wc: np.ndarray | None) -> dict:
+    """The acceptance fields of one result: confidence, ambiguous, evidence, and the
+    error of the pose hypothesis (accepted or not; inf without one or without ground
+    truth), so that :mod:`benchmarks.rejection` can move the threshold afterwards."""
+    out = {
+        "confidence": float(getattr(res, "confidence", 0.0)),
+        "ambiguous": bool(getattr(res, "ambiguous", False)),
+        "evidence": dict(getattr(res, "evidence", {}) or {}),
+        "h_t_err_m": float("inf"),
+        "h_r_err_deg": float("inf"),
+    }
+    hyp = getattr(res, "hypothesis_from_world", None)
+    if hyp is None and res.success:
+        hyp = res.cam_from_world
+    out["has_hypothesis"] = hyp is not None
+    if hyp is not None and T_wc is not None:
+        dt, dr = pose_error(hyp, invert_pose(T_wc))
+        out["h_t_err_m"], out["h_r_err_deg"] = float(dt), float(dr)
+    return out
 
 
 def score_viewpoints(
@@ -213,9 +235,29 @@ def main(argv: list[str] | None = None) -> int:
         default="auto",
         help="landmark descriptors from the baked table or the ONNX decoder",
     )
+    p.add_argument(
+        "--must-reject",
+        action="append",
+        default=[],
+        metavar="DATA",
+        help="a dataset of another place (e.g. splatloc-synth --test-only with another "
+        "seed) whose test split must be rejected; repeatable (benchmarks.rejection)",
+    )
+    p.add_argument(
+        "--reject-synthetic",
+        type=int,
+        default=0,
+        metavar="N",
+        help="add N must-reject frames per kind (blank, noise, blur, over- and "
+        "under-exposed) made from the evaluated split's frames",
+    )
     a = p.parse_args(argv)
+    if a.reject_synthetic < 0:
+        print("splatloc-eval: --reject-synthetic must be >= 0", file=sys.stderr)
+        return 2
     try:
         seq = open_dataset(a.data, a.format)[a.split]
+        reject_seqs = [(d, open_dataset(d, a.format)["test"]) for d in a.must_reject]
         opts = LocalizerOptions(
             threads=a.threads, descriptors=a.descriptors, **dict(a.option)
         )
@@ -226,12 +268,23 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     with loc:
         records, summary = evaluate_sequence(loc, seq, video=a.video)
-    summary["wall_s"] = time.perf_counter() - t0
+        summary["wall_s"] = time.perf_counter() - t0
+        rejects = []
+        if reject_seqs or a.reject_synthetic:
+            from .rejection import evaluate_must_reject, must_reject_items
+
+            items = must_reject_items(seq, reject_seqs, a.reject_synthetic)
+            rejects = evaluate_must_reject(loc, items)
     summary["peak_rss_mb"] = peak_resident_bytes() / 2**20
     summary["map_bytes"] = Path(a.map).stat().st_size
     bins = score_viewpoints(records, summary, a.data, a.split)
+    from .rejection import format_rejection, rejection_summary, write_rejection
+
+    summary["rejection"] = rejection_summary(records, rejects, loc.options)
+    write_rejection(a.out, rejects, summary["rejection"])
     write_results(a.out, records, summary)
     print(f"splatloc-eval: {format_summary(summary)}")
+    print(format_rejection(summary["rejection"]))
     if bins:
         print(
             "recall per viewpoint bin (feasible frames; 'wrong': accepted, off by "

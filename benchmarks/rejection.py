@@ -1,0 +1,447 @@
+"""Rejection evaluation: how often does a localizer report a confident wrong pose?
+
+Definitions are fixed here, before any number is looked at (``../shared/research/
+rejection.md``, "How to evaluate"):
+
+- a pose is *correct* within 5 cm / 5 deg of the ground truth, *wrong* otherwise;
+- on the test split: wrong / accepted and wrong / all queries, with Clopper-Pearson 95 %
+  intervals; recall = correct accepted / all queries (nothing is dropped);
+- *must-reject* queries: the test split of another place (``splatloc-eval
+  --must-reject DATA``) and frames made from the evaluated split (``--reject-synthetic
+  N``): blank (one flat grey), noise (uniform random pixels), blur (Gaussian, sigma 20
+  px), over-exposed (x6, clipped) and under-exposed (x0.04, 8-bit quantized). Every
+  accepted pose on them is wrong, whatever its error;
+- the curve moves the ``min_confidence`` threshold with every other rule fixed, from
+  the per-frame confidence and hypothesis error the eval records, so it is recomputed
+  from ``frames.jsonl`` / ``rejects.jsonl`` by anyone;
+- "legacy" is today's rule (>= 30 inliers, ratio >= 0.1, <= 2.5 px) recomputed from
+  the same records (the same hypotheses, so the comparison isolates the rule).
+
+``python -m benchmarks.rejection fit OUT...`` fits the confidence weights on eval
+outputs (calibration scenes only); ``table OUT...`` prints the before/after table and
+``plot OUT PNG`` draws the curve; :func:`report_section` is the demo's hook.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from splatloc_rt.accept import FEATURES
+
+from .metrics import VIEW_BIN_THRESHOLD
+
+KINDS: tuple[str, ...] = ("blank", "noise", "blur", "overexposed", "underexposed")
+"""Synthetic must-reject kinds, made from the evaluated split's frames."""
+OTHER = "other_place"
+"""Kind of the frames of another place (``--must-reject``)."""
+THRESHOLDS = np.round(np.linspace(0.0, 1.0, 41), 4)
+"""min_confidence values of the curve."""
+
+
+def perturb(rgb: np.ndarray, kind: str, rng: np.random.Generator) -> np.ndarray:
+    """One must-reject frame of ``kind`` from an RGB uint8 frame."""
+    import cv2
+
+    h, w = rgb.shape[:2]
+    if kind == "blank":
+        return np.full((h, w, 3), int(rng.integers(0, 256)), np.uint8)
+    if kind == "noise":
+        return rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    if kind == "blur":
+        return cv2.GaussianBlur(rgb, (0, 0), 20.0)
+    if kind == "overexposed":
+        return np.clip(rgb.astype(np.float32) * 6.0, 0, 255).astype(np.uint8)
+    if kind == "underexposed":
+        return np.round(rgb.astype(np.float32) * 0.04).astype(np.uint8)
+    raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+
+
+def must_reject_items(seq, reject_seqs, n_synthetic: int, seed: int = 0) -> list[dict]:
+    """Must-reject queries: every frame of each ``(name, Sequence)`` in
+    ``reject_seqs`` and ``n_synthetic`` frames per :data:`KINDS` made from frames of
+    ``seq`` spread over it. Each item: ``name``, ``kind``, ``camera``, ``T_wc``
+    (ground truth of the source frame, None for another place) and ``load()``."""
+    items: list[dict] = []
+    for src, s in reject_seqs:
+        for i in range(len(s)):
+            items.append(
+                {
+                    "name": f"{Path(src).name}/{s.names[i]}",
+                    "kind": OTHER,
+                    "camera": s.camera,
+                    "T_wc": None,
+                    "load": (lambda s=s, i=i: s[i].rgb),
+                }
+            )
+    if n_synthetic:
+        if n_synthetic < 1 or len(seq) == 0:
+            raise ValueError("--reject-synthetic needs N >= 1 and a non-empty split")
+        for k, kind in enumerate(KINDS):
+            src = np.linspace(0, len(seq) - 1, n_synthetic).round().astype(int)
+            for j, i in enumerate(src):
+                rng = np.random.default_rng([seed, k, j])
+                items.append(
+                    {
+                        "name": f"{kind}/{seq.names[i]}",
+                        "kind": kind,
+                        "camera": seq.camera,
+                        "T_wc": seq.T_wc[i],
+                        "load": (
+                            lambda i=i, kind=kind, rng=rng: perturb(
+                                seq[i].rgb, kind, rng
+                            )
+                        ),
+                    }
+                )
+    return items
+
+
+def evaluate_must_reject(
+    localizer, items: list[dict], progress: bool = True
+) -> list[dict]:
+    """Localize each must-reject item; one record per item (``accepted``,
+    ``confidence``, ``ambiguous``, ``reason``, evidence, the hypothesis error against
+    the source frame's ground truth where it has one: informational only)."""
+    from tqdm import tqdm
+
+    from .evaluate import judged_fields
+
+    out = []
+    for it in tqdm(items, desc="must-reject", disable=not progress):
+        res = localizer.localize(it["load"](), it["camera"])
+        rec = {
+            "name": it["name"],
+            "kind": it["kind"],
+            "success": bool(res.success),
+            "reason": res.reason,
+            "num_matches": res.num_matches,
+            "num_inliers": res.num_inliers,
+            "reprojection_error_px": res.reprojection_error_px,
+            "timings_ms": res.timings_ms,
+        }
+        rec.update(judged_fields(res, it["T_wc"]))
+        out.append(rec)
+    return out
+
+
+def clopper_pearson(k: int, n: int, alpha: float = 0.05) -> tuple[float, float]:
+    """Exact two-sided (1 - alpha) interval of a binomial rate k / n."""
+    from scipy.stats import beta
+
+    if n == 0:
+        return float("nan"), float("nan")
+    lo = 0.0 if k == 0 else float(beta.ppf(alpha / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1 - alpha / 2, k + 1, n - k))
+    return lo, hi
+
+
+def _floor_ok(recs: list[dict], opts) -> np.ndarray:
+    """Today's three rules on the recorded hypotheses (no hypothesis: False)."""
+    ok = []
+    for r in recs:
+        n = r["num_inliers"]
+        ok.append(
+            bool(r.get("has_hypothesis"))
+            and n >= opts.min_inliers
+            and n >= opts.min_inlier_ratio * max(r["num_matches"], 0)
+            and r["reprojection_error_px"] <= opts.max_reprojection_error_px
+        )
+    return np.array(ok, bool)
+
+
+def _arrays(recs: list[dict], opts) -> dict[str, np.ndarray]:
+    tm, rd = VIEW_BIN_THRESHOLD
+    t = np.array([r["h_t_err_m"] for r in recs], float)
+    r_ = np.array([r["h_r_err_deg"] for r in recs], float)
+    return {
+        "floor": _floor_ok(recs, opts),
+        "amb": np.array([r.get("ambiguous", False) for r in recs], bool),
+        "conf": np.array([r.get("confidence", 0.0) for r in recs], float),
+        "correct": (t <= tm) & (r_ <= rd),
+        "success": np.array([r["success"] for r in recs], bool),
+    }
+
+
+def _rate(k: int, n: int) -> dict:
+    lo, hi = clopper_pearson(k, n)
+    return {
+        "k": int(k),
+        "n": int(n),
+        "rate": k / n if n else float("nan"),
+        "ci95": [lo, hi],
+    }
+
+
+def rejection_summary(records: list[dict], rejects: list[dict], opts) -> dict:
+    """Wrong accepts on the test split and per must-reject kind, today's rule
+    ("legacy") beside the localizer's (``opts``: its LocalizerOptions), and the curve
+    over ``min_confidence``."""
+    a = _arrays(records, opts)
+    n = len(records)
+    out: dict = {"min_confidence": float(opts.min_confidence)}
+    for rule, acc in (
+        ("legacy", a["floor"]),
+        ("new", a["success"]),
+    ):
+        wrong = int((acc & ~a["correct"]).sum())
+        out[rule] = {
+            "accepted": int(acc.sum()),
+            "recall": float((acc & a["correct"]).mean()) if n else float("nan"),
+            "wrong_per_accepted": _rate(wrong, int(acc.sum())),
+            "wrong_per_query": _rate(wrong, n),
+        }
+    # the flag: how often it fired, and how often the flagged hypothesis was wrong
+    out["ambiguous"] = {
+        "flagged": int(a["amb"].sum()),
+        "flagged_wrong": int((a["amb"] & ~a["correct"]).sum()),
+        "legacy_wrong_flagged": int((a["floor"] & ~a["correct"] & a["amb"]).sum()),
+    }
+    kinds: dict = {}
+    if rejects:
+        b = _arrays(rejects, opts)
+        kind = np.array([r["kind"] for r in rejects])
+        for k in [OTHER, *KINDS, "all"]:
+            m = np.ones(len(kind), bool) if k == "all" else kind == k
+            if not m.any():
+                continue
+            kinds[k] = {
+                "legacy": _rate(int((b["floor"] & m).sum()), int(m.sum())),
+                "new": _rate(int((b["success"] & m).sum()), int(m.sum())),
+                "legacy_correct_pose": int((b["floor"] & m & b["correct"]).sum()),
+            }
+    out["must_reject"] = kinds
+    curve = []
+    for t in THRESHOLDS:
+        acc = a["floor"] & ~a["amb"] & (a["conf"] >= t)
+        wrong = int((acc & ~a["correct"]).sum())
+        row = {
+            "threshold": float(t),
+            "recall": float((acc & a["correct"]).mean()) if n else float("nan"),
+            "accepted": int(acc.sum()),
+            "wrong": wrong,
+            "wrong_per_accepted": wrong / acc.sum() if acc.sum() else 0.0,
+        }
+        if rejects:
+            racc = b["floor"] & ~b["amb"] & (b["conf"] >= t)
+            row["must_reject_accepted"] = int(racc.sum())
+            row["must_reject_rate"] = float(racc.mean())
+        curve.append(row)
+    out["curve"] = curve
+    times = [r["timings_ms"].get("accept") for r in records + rejects]
+    times = [x for x in times if x is not None]
+    if times:
+        out["accept_ms_median"] = float(np.median(times))
+        out["accept_ms_p90"] = float(np.percentile(times, 90))
+    return out
+
+
+def _pct(d: dict) -> str:
+    lo, hi = d["ci95"]
+    if not d["n"]:
+        return "–"
+    return (
+        f"{d['k']}/{d['n']} = {100 * d['rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
+    )
+
+
+def format_rejection(s: dict) -> str:
+    """The summary as Markdown: test split and must-reject kinds, legacy vs new."""
+    lines = [
+        "| | today's rule (legacy) | new rule |",
+        "|---|---|---|",
+        f"| test split recall 5cm/5° | {100 * s['legacy']['recall']:.1f} % | "
+        f"{100 * s['new']['recall']:.1f} % |",
+        f"| wrong / accepted (95 % CI) | {_pct(s['legacy']['wrong_per_accepted'])} | "
+        f"{_pct(s['new']['wrong_per_accepted'])} |",
+        f"| wrong / query | {_pct(s['legacy']['wrong_per_query'])} | "
+        f"{_pct(s['new']['wrong_per_query'])} |",
+    ]
+    if "ambiguous" in s:
+        amb = s["ambiguous"]
+        lines.append(
+            f"| flagged ambiguous (of them wrong) | – | {amb['flagged']} "
+            f"({amb['flagged_wrong']}) |"
+        )
+    for k, v in s.get("must_reject", {}).items():
+        lines.append(
+            f"| must-reject {k}: accepted | {_pct(v['legacy'])} | {_pct(v['new'])} |"
+        )
+    if "accept_ms_median" in s:
+        lines.append(
+            f"\naccept stage: median {s['accept_ms_median']:.1f} ms, "
+            f"p90 {s['accept_ms_p90']:.1f} ms per frame"
+        )
+    return "\n".join(lines)
+
+
+def write_rejection(out: Path, rejects: list[dict], summary: dict) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "rejects.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rejects))
+
+
+def load_run(out: Path | str) -> tuple[list[dict], list[dict]]:
+    """(frames, must-reject records) of one ``splatloc-eval --out`` folder."""
+    out = Path(out)
+
+    def read(name: str) -> list[dict]:
+        p = out / name
+        if not p.is_file():
+            return []
+        return [json.loads(x) for x in p.read_text().splitlines() if x.strip()]
+
+    return read("frames.jsonl"), read("rejects.jsonl")
+
+
+def plot_curve(
+    curves: dict[str, list[dict]], operating: float, path: Path | str
+) -> Path:
+    """Recall (test split) against wrong accepts, one line per run, as
+    ``min_confidence`` moves; the operating point (``operating``) is marked. Left:
+    wrong per accepted pose on the test split; right: must-reject accept rate."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for name, curve in curves.items():
+        rec = [100 * c["recall"] for c in curve]
+        for ax, key in zip(
+            axes, ("wrong_per_accepted", "must_reject_rate"), strict=True
+        ):
+            if key not in curve[0]:
+                continue
+            x = [100 * c[key] for c in curve]
+            (line,) = ax.plot(x, rec, marker=".", label=name)
+            op = min(curve, key=lambda c: abs(c["threshold"] - operating))
+            ax.plot(100 * op[key], 100 * op["recall"], "o", ms=10, mfc="none",
+                    color=line.get_color())  # fmt: skip
+    axes[0].set_xlabel("wrong among accepted, test split (%)")
+    axes[1].set_xlabel("must-reject queries accepted (%)")
+    for ax in axes:
+        ax.axvline(1.0, color="grey", ls="--", lw=0.8)
+        ax.set_ylabel("recall at 5cm/5° (%)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"moving min_confidence 0..1 (circle: operating point {operating:g})")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def report_section(runs: dict[str, Path | str], png: Path | str, opts=None) -> str:
+    """Markdown section for the demo report: the table of each ``splatloc-eval --out``
+    folder in ``runs`` (name -> folder, evaluated with must-reject queries) and the
+    curve, written to ``png``."""
+    from splatloc_rt.localizer import LocalizerOptions
+
+    opts = opts or LocalizerOptions()
+    parts, curves = ["## Rejection: wrong poses\n"], {}
+    for name, out in runs.items():
+        frames, rejects = load_run(out)
+        s = rejection_summary(frames, rejects, opts)
+        curves[name] = s["curve"]
+        parts += [f"### {name}\n", format_rejection(s), ""]
+    plot_curve(curves, opts.min_confidence, png)
+    parts.append(f"![recall vs wrong accepts]({Path(png).name})\n")
+    return "\n".join(parts)
+
+
+def _design(recs: list[dict]) -> np.ndarray:
+    return np.array([[r["evidence"][f] for f in FEATURES] for r in recs], float)
+
+
+def fit_weights(
+    positives_pool: list[dict], negatives: list[dict], l2: float = 0.1
+) -> tuple[float, ...]:
+    """Logistic (Platt) weights, intercept first: label 1 when the hypothesis is
+    within 5 cm / 5 deg. ``positives_pool``: records with ground truth (both labels
+    occur); ``negatives``: must-reject records (label 0). Only records with a
+    hypothesis take part. Newton's method with an L2 penalty on the weights."""
+    tm, rd = VIEW_BIN_THRESHOLD
+    recs, y = [], []
+    for r in positives_pool:
+        if r.get("has_hypothesis") and r.get("evidence"):
+            recs.append(r)
+            y.append(float(r["h_t_err_m"] <= tm and r["h_r_err_deg"] <= rd))
+    for r in negatives:
+        if r.get("has_hypothesis") and r.get("evidence"):
+            recs.append(r)
+            y.append(0.0)
+    X = np.c_[np.ones(len(recs)), _design(recs)]
+    y = np.array(y)
+    w = np.zeros(X.shape[1])
+    pen = np.full(X.shape[1], l2)
+    pen[0] = 0.0
+    for _ in range(50):
+        p = 1 / (1 + np.exp(-np.clip(X @ w, -50, 50)))
+        g = X.T @ (p - y) + pen * w
+        H = (X * (p * (1 - p))[:, None]).T @ X + np.diag(pen + 1e-9)
+        step = np.linalg.solve(H, g)
+        w -= step
+        if np.abs(step).max() < 1e-8:
+            break
+    return tuple(float(round(v, 3)) for v in w)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.rejection",
+        description="Fit the confidence model, print the rejection table, plot the "
+        "curve, from splatloc-eval --out folders.",
+    )
+    sub = p.add_subparsers(dest="cmd", required=True)
+    f = sub.add_parser("fit", help="fit confidence weights (calibration runs only)")
+    f.add_argument("runs", nargs="+", type=Path)
+    t = sub.add_parser("table", help="legacy vs new rule per run")
+    t.add_argument("runs", nargs="+", type=Path)
+    g = sub.add_parser("plot", help="curve of each run into one PNG")
+    g.add_argument("png", type=Path)
+    g.add_argument("runs", nargs="+", type=Path)
+    a = p.parse_args(argv)
+    from splatloc_rt.localizer import LocalizerOptions
+
+    opts = LocalizerOptions()
+    if a.cmd == "fit":
+        pos, neg = [], []
+        for r in a.runs:
+            fr, rj = load_run(r)
+            pos += fr
+            neg += rj
+        w = fit_weights(pos, neg)
+        print(f"weights (intercept, {', '.join(FEATURES)}):\n{w}")
+        return 0
+    if a.cmd == "table":
+        pooled = {"legacy": [0, 0], "new": [0, 0]}
+        for r in a.runs:
+            fr, rj = load_run(r)
+            s = rejection_summary(fr, rj, opts)
+            print(f"## {r}\n{format_rejection(s)}\n")
+            for rule in pooled:
+                every = s["must_reject"].get("all")
+                if every:
+                    pooled[rule][0] += every[rule]["k"]
+                    pooled[rule][1] += every[rule]["n"]
+        if len(a.runs) > 1:
+            print("must-reject, all runs pooled: "
+                  f"legacy {_pct(_rate(*pooled['legacy']))}, "
+                  f"new {_pct(_rate(*pooled['new']))}")  # fmt: skip
+        return 0
+    curves = {}
+    for r in a.runs:
+        fr, rj = load_run(r)
+        curves[r.name] = rejection_summary(fr, rj, opts)["curve"]
+    print(plot_curve(curves, opts.min_confidence, a.png))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
