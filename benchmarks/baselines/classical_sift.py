@@ -11,8 +11,9 @@ keyframes -> RootSIFT nearest neighbours with Lowe's ratio test, per retrieved
 keyframe (hloc's pairwise matching: against the union of keyframes the same surface
 point seen twice fails its own ratio test; on ``tiny`` the union gives a third of the
 inliers), keeping each query keypoint's most similar match -> the runtime's RANSAC
-PnP + LM and the same acceptance rules as ``splatloc_rt.localizer.Localizer``, so the
-comparison isolates the features and the map.
+PnP + LM and the same acceptance function as ``splatloc_rt.localizer.Localizer``
+(:func:`splatloc_rt.accept.assess`, same thresholds and confidence model; a keyframe
+"sees" the points lifted from it), so the comparison isolates the features and the map.
 """
 
 from __future__ import annotations
@@ -23,10 +24,11 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from splatloc_rt.accept import AcceptConfig, KeyframeIndex, assess
 from splatloc_rt.camera import Camera
 from splatloc_rt.localizer import LocalizeResult
 from splatloc_rt.match import match_descriptors
-from splatloc_rt.pnp import PnPOptions, estimate_pose, rejection_reason
+from splatloc_rt.pnp import PnPOptions, estimate_pose
 from splatloc_rt.retrieval import rank, vlad
 from splatloc_train.codebook import learn_codebook
 from splatloc_train.data import Sequence
@@ -69,10 +71,14 @@ class SiftMapConfig:
     """"usac_magsac" or "ransac_p3p" (see :mod:`splatloc_rt.pnp`)."""
     min_inliers: int = 30
     """Fewest PnP inliers to accept a pose."""
-    min_inlier_ratio: float = 0.2
+    min_inlier_ratio: float = 0.1
     """Fewest inliers per match to accept a pose."""
     max_reprojection_error_px: float = 2.5
     """Largest mean inlier reprojection error to accept a pose."""
+    min_confidence: float = AcceptConfig.min_confidence
+    """Smallest confidence accepted (:mod:`splatloc_rt.accept`)."""
+    ambiguity_ratio: float = AcceptConfig.ambiguity_ratio
+    """Second-hypothesis support share that makes a frame ambiguous."""
     threads: int = 2
     """OpenCV threads (SIFT and PnP)."""
     seed: int = 0
@@ -99,8 +105,19 @@ class SiftMapConfig:
             raise ValueError("SiftMapConfig.ratio_test must be > 0 (>= 1 disables)")
         if not 0 <= self.min_inlier_ratio <= 1:
             raise ValueError("SiftMapConfig.min_inlier_ratio must be in [0, 1]")
-        # PnPOptions validates the RANSAC fields with their own messages.
+        # PnPOptions and AcceptConfig validate their fields with their own messages.
         self.pnp_options()
+        self.accept_config()
+
+    def accept_config(self) -> AcceptConfig:
+        """The acceptance rule, the Localizer's own with these thresholds."""
+        return AcceptConfig(
+            min_inliers=self.min_inliers,
+            min_inlier_ratio=self.min_inlier_ratio,
+            max_reprojection_error_px=self.max_reprojection_error_px,
+            min_confidence=self.min_confidence,
+            ambiguity_ratio=self.ambiguity_ratio,
+        )
 
     def pnp_options(self) -> PnPOptions:
         return PnPOptions(
@@ -304,6 +321,11 @@ class SiftLocalizer:
         self.map = sift_map
         self.config = config or sift_map.config
         self._pnp = self.config.pnp_options()
+        self._accept = self.config.accept_config()
+        m = sift_map
+        self._kf_index = KeyframeIndex.from_poses(
+            m.T_wc, m.offsets, np.arange(m.num_points)
+        )
 
     def memory_bytes(self) -> int:
         """Bytes of the map arrays held (the localizer keeps no other state)."""
@@ -388,13 +410,12 @@ class SiftLocalizer:
         t = lap("pnp", t)
         rows = np.c_[uv[qi], pid, pnp.inlier_mask].astype(np.float32)
         n_in, err = pnp.num_inliers, pnp.reprojection_error_px
-        reason = rejection_reason(
-            pnp,
-            len(qi),
-            min_inliers=cfg.min_inliers,
-            min_inlier_ratio=cfg.min_inlier_ratio,
-            max_reprojection_error_px=cfg.max_reprojection_error_px,
-        )
+        verdict = assess(
+            pnp, uv[qi], pid, m.points, camera, self._accept, self._pnp,
+            keyframes=self._kf_index, retrieved=retrieved,
+        )  # fmt: skip
+        reason = verdict.reason
+        t = lap("accept", t)
         return result(
             not reason,
             None if reason else pnp.cam_from_world,
@@ -403,4 +424,8 @@ class SiftLocalizer:
             reprojection_error_px=err,
             inliers=rows,
             reason=reason,
+            confidence=verdict.confidence,
+            ambiguous=verdict.ambiguous,
+            evidence=verdict.evidence,
+            hypothesis_from_world=pnp.cam_from_world if pnp.success else None,
         )

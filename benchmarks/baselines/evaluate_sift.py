@@ -23,6 +23,13 @@ from ..evaluate import (
     write_results,
 )
 from ..metrics import format_summary
+from ..rejection import (
+    evaluate_must_reject,
+    format_rejection,
+    must_reject_items,
+    rejection_summary,
+    write_rejection,
+)
 from .classical_sift import SiftLocalizer, SiftMap
 
 
@@ -38,13 +45,35 @@ def main(argv: list[str] | None = None) -> int:
         help="dataset whose training split builds the SIFT map (default: DATA; a "
         "test-only scene of splatloc-synth --test-only needs its full scene here)",
     )
+    p.add_argument(
+        "--must-reject",
+        action="append",
+        default=[],
+        metavar="DATA",
+        help="another place whose test split must be rejected (as splatloc-eval)",
+    )
+    p.add_argument(
+        "--reject-synthetic",
+        type=int,
+        default=0,
+        metavar="N",
+        help="N must-reject frames per synthetic kind (as splatloc-eval)",
+    )
     a = p.parse_args(argv)
     ds = open_dataset(a.data)
     train = open_dataset(a.train_data).train if a.train_data else ds.train
     sift_map = SiftMap.build(train, progress=False)
     t0 = time.perf_counter()
-    records, summary = evaluate_sequence(SiftLocalizer(sift_map), ds[a.split])
+    loc = SiftLocalizer(sift_map)
+    records, summary = evaluate_sequence(loc, ds[a.split])
     summary["wall_s"] = time.perf_counter() - t0
+    rejects = []
+    if a.must_reject or a.reject_synthetic:
+        others = [(d, open_dataset(d)["test"]) for d in a.must_reject]
+        items = must_reject_items(ds[a.split], others, a.reject_synthetic)
+        rejects = evaluate_must_reject(loc, items)
+    summary["rejection"] = rejection_summary(records, rejects, loc.config)
+    write_rejection(a.out, rejects, summary["rejection"])
     summary["peak_rss_mb"] = peak_resident_bytes() / 2**20
     summary["map_bytes"] = sift_map.size_bytes
     bins = score_viewpoints(records, summary, a.data, a.split)
@@ -52,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"classical SIFT: {format_summary(summary)}")
     if bins:
         print(format_view_bins(bins))
+    print(format_rejection(summary["rejection"]))
     return 0
 
 
