@@ -1,0 +1,270 @@
+"""Acceptance rules on hand-made correspondences (splatloc_rt.accept), the rejection
+evaluation's arithmetic (benchmarks.rejection), and must-reject frames end to end."""
+
+import numpy as np
+import pytest
+
+from benchmarks.rejection import (
+    KINDS,
+    clopper_pearson,
+    evaluate_must_reject,
+    fit_weights,
+    must_reject_items,
+    perturb,
+    rejection_summary,
+)
+from splatloc_rt.accept import (
+    FEATURES,
+    AcceptConfig,
+    KeyframeIndex,
+    assess,
+    confidence_of,
+)
+from splatloc_rt.camera import Camera
+from splatloc_rt.geometry import invert_pose, make_pose
+from splatloc_rt.localizer import Localizer, LocalizerOptions
+from splatloc_rt.pnp import PnPOptions, estimate_pose
+
+CAM = Camera(320.0, 320.0, 319.5, 239.5, 640, 480)
+PNP = PnPOptions(threshold_px=4.0, backend="usac_magsac")
+# "accept whenever the floor holds and nothing is ambiguous"
+RULES_ONLY = AcceptConfig(min_confidence=0.0)
+
+
+def _pose_at(x: float) -> np.ndarray:
+    """World-to-camera of a camera at (x, 0, 0) looking along +y (world z up)."""
+    R_wc = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])  # cam x, y, z in world
+    return invert_pose(make_pose(R_wc, np.array([x, 0.0, 0.0])))
+
+
+def _scene_points(rng, n, x0=0.0, spread=(-1.5, 1.5)):
+    """Points 2-4 m in front of a camera at x0 (looking +y), spread over its view."""
+    return np.c_[
+        rng.uniform(*spread, n) + x0, rng.uniform(2, 4, n), rng.uniform(-1.0, 1.0, n)
+    ]
+
+
+def _project(T, X):
+    uv, z = CAM.project(X @ T[:3, :3].T + T[:3, 3])
+    assert np.all(z > 0)
+    return uv
+
+
+def _judge(p2, lid, xyz, cfg=RULES_ONLY, **kw):
+    pnp = estimate_pose(p2, xyz[lid], CAM, PNP)
+    return pnp, assess(pnp, p2, lid, xyz, CAM, cfg, PNP, **kw)
+
+
+def test_a_clean_spread_pose_is_accepted_with_full_evidence():
+    rng = np.random.default_rng(0)
+    T = _pose_at(0.0)
+    xyz = _scene_points(rng, 300)
+    p2 = _project(T, xyz) + rng.normal(0, 0.3, (300, 2))
+    kf = KeyframeIndex.from_poses(
+        invert_pose(T)[None], np.array([0, 300]), np.arange(300)
+    )
+    pnp, v = _judge(p2, np.arange(300), xyz, keyframes=kf, retrieved=(0,))
+    assert pnp.success and v.reason == "" and not v.ambiguous
+    ev = v.evidence
+    assert set(FEATURES) <= set(ev)
+    assert ev["coverage"] > 0.4 and ev["second_ratio"] == 0
+    assert ev["keyframe_agreement"] == 1.0 and ev["predicted_recall"] > 0.95
+    assert ev["retrieval_agrees"] == 1.0
+    assert 0.0 <= v.confidence <= 1.0
+
+
+def test_a_twin_configuration_with_two_consistent_poses_is_ambiguous():
+    # The same object twice, 4 m apart; the query keypoints split their nearest
+    # neighbours between the two copies: both poses explain half the matches.
+    rng = np.random.default_rng(1)
+    T = _pose_at(0.0)
+    obj = _scene_points(rng, 200)
+    twin = obj + np.array([4.0, 0.0, 0.0])
+    xyz = np.r_[obj, twin]
+    p2 = _project(T, obj) + rng.normal(0, 0.3, (200, 2))
+    lid = np.where(rng.random(200) < 0.5, np.arange(200), np.arange(200) + 200)
+    pnp, v = _judge(p2, lid, xyz)
+    assert pnp.success and v.ambiguous
+    assert v.reason.startswith("ambiguous")
+    assert v.evidence["second_distance_m"] > 3.5
+    assert v.evidence["second_ratio"] > 0.5
+    # one copy only (no twin among the matches): not ambiguous
+    _, v1 = _judge(p2, np.arange(200), xyz)
+    assert not v1.ambiguous and v1.reason == ""
+    # the test can be switched off, and a strict ratio keeps the twin unflagged
+    _, off = _judge(p2, lid, xyz, AcceptConfig(min_confidence=0, ambiguity_ratio=2))
+    assert not off.ambiguous
+
+
+def test_the_second_hypothesis_runs_on_the_first_round_matches():
+    # Guided re-matching leaves only matches consistent with pose A: the twin is
+    # found among the first-round (nearest-neighbour) matches that A left out.
+    rng = np.random.default_rng(2)
+    T = _pose_at(0.0)
+    obj = _scene_points(rng, 200)
+    xyz = np.r_[obj, obj + np.array([4.0, 0, 0])]
+    p2 = _project(T, obj) + rng.normal(0, 0.3, (200, 2))
+    lid = np.where(rng.random(200) < 0.5, np.arange(200), np.arange(200) + 200)
+    pnp = estimate_pose(p2, xyz[lid], CAM, PNP)
+    keep = pnp.inlier_mask  # "guided" matches: A's inliers only
+    guided = estimate_pose(p2[keep], xyz[lid[keep]], CAM, PNP)
+    alone = assess(guided, p2[keep], lid[keep], xyz, CAM, RULES_ONLY, PNP)
+    assert not alone.ambiguous
+    both = assess(
+        guided, p2[keep], lid[keep], xyz, CAM, RULES_ONLY, PNP,
+        first_points2d=p2, first_landmark_ids=lid,
+    )  # fmt: skip
+    assert both.ambiguous
+
+
+def test_clustered_inliers_have_low_coverage():
+    rng = np.random.default_rng(3)
+    T = _pose_at(0.0)
+    spread = _scene_points(rng, 200)
+    patch = _scene_points(rng, 200, spread=(-0.1, 0.1))
+    patch[:, 2] = rng.uniform(-0.1, 0.1, 200)
+    out = {}
+    for name, xyz in (("spread", spread), ("patch", patch)):
+        p2 = _project(T, xyz) + rng.normal(0, 0.3, (200, 2))
+        _, v = _judge(p2, np.arange(200), xyz)
+        out[name] = v
+    assert out["patch"].evidence["coverage"] < 0.1 < out["spread"].evidence["coverage"]
+
+
+def test_visibility_evidence_flags_a_pose_whose_keyframes_see_other_landmarks():
+    rng = np.random.default_rng(4)
+    T = _pose_at(0.0)
+    xyz = np.r_[_scene_points(rng, 200), _scene_points(rng, 200)]
+    p2 = _project(T, xyz[:200]) + rng.normal(0, 0.3, (200, 2))
+    # the keyframe at this pose saw landmarks 200..399, none of the inliers
+    kf = KeyframeIndex.from_poses(
+        invert_pose(T)[None], np.array([0, 200]), np.arange(200, 400)
+    )
+    _, v = _judge(p2, np.arange(200), xyz, keyframes=kf, retrieved=(5,))
+    assert v.evidence["keyframe_agreement"] == 0.0
+    assert v.evidence["predicted_recall"] == 0.0
+    assert v.evidence["retrieval_agrees"] == 0.0
+
+
+def test_floor_rules_give_their_reasons_and_confidence_threshold_rejects():
+    rng = np.random.default_rng(5)
+    T = _pose_at(0.0)
+    xyz = _scene_points(rng, 20)
+    p2 = _project(T, xyz)
+    _, v = _judge(p2, np.arange(20), xyz)
+    assert "min_inliers" in v.reason
+    xyz = _scene_points(rng, 100)
+    p2 = _project(T, xyz)
+    _, v = _judge(p2, np.arange(100), xyz, AcceptConfig(min_confidence=1.0))
+    assert v.reason.startswith("confidence") and "min_confidence" in v.reason
+
+
+def test_confidence_is_a_logistic_of_the_evidence():
+    ev = dict.fromkeys(FEATURES, 0.0)
+    w = (0.0,) * (len(FEATURES) + 1)
+    assert confidence_of(ev, w) == 0.5
+    w = [0.0] * (len(FEATURES) + 1)
+    w[1 + FEATURES.index("coverage")] = 100.0
+    assert confidence_of({**ev, "coverage": 1.0}, w) > 0.99
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"min_confidence": 1.5}, "min_confidence must be in"),
+        ({"min_inliers": 0}, "min_inliers must be an integer"),
+        ({"ambiguity_ratio": -1}, "ambiguity_ratio must be a finite"),
+        ({"ambiguity_distance_m": float("nan")}, "ambiguity_distance_m"),
+        ({"grid": (8,)}, "grid must be"),
+        ({"weights": (1.0, 2.0)}, "weights must be"),
+    ],
+)
+def test_bad_accept_config_is_explained(kw, match):
+    with pytest.raises(ValueError, match=match):
+        AcceptConfig(**kw)
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"min_confidence": -0.1}, "LocalizerOptions.min_confidence"),
+        ({"ambiguity_ratio": 0}, "LocalizerOptions.ambiguity_ratio"),
+    ],
+)
+def test_bad_localizer_options_are_explained(kw, match):
+    with pytest.raises(ValueError, match=match):
+        LocalizerOptions(**kw)
+
+
+def test_keyframe_index_checks_its_csr():
+    with pytest.raises(ValueError, match="offsets must have one entry"):
+        KeyframeIndex.from_poses(np.eye(4)[None], np.array([0]), np.zeros(0))
+
+
+def test_clopper_pearson_matches_the_rule_of_three():
+    lo, hi = clopper_pearson(0, 300)
+    assert lo == 0.0 and abs(hi - (1 - 0.025 ** (1 / 300))) < 1e-9
+    assert hi < 0.0125
+    lo, hi = clopper_pearson(5, 36)
+    assert lo < 5 / 36 < hi
+
+
+def test_perturbations_are_what_they_say():
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    assert np.ptp(perturb(img, "blank", rng)) == 0
+    assert perturb(img, "noise", rng).std() > 50
+    assert perturb(img, "blur", rng).std() < img.std() / 3
+    assert perturb(img, "underexposed", rng).max() <= 11
+    assert (perturb(img, "overexposed", rng) == 255).mean() > 0.7
+    with pytest.raises(ValueError, match="kind must be one of"):
+        perturb(img, "sepia", rng)
+
+
+def test_fit_weights_separates_labels():
+    rng = np.random.default_rng(0)
+
+    def rec(good: bool) -> dict:
+        ev = {f: float(rng.normal()) for f in FEATURES}
+        ev["coverage"] = float(rng.normal(0.6 if good else 0.1, 0.1))
+        err = 0.001 if good else 1.0
+        return {"has_hypothesis": True, "evidence": ev, "h_t_err_m": err,
+                "h_r_err_deg": 0.1}  # fmt: skip
+
+    pos = [rec(True) for _ in range(100)] + [rec(False) for _ in range(30)]
+    neg = [rec(False) for _ in range(100)]
+    w = fit_weights(pos, neg)
+    assert len(w) == len(FEATURES) + 1
+    assert w[1 + FEATURES.index("coverage")] > 1.0
+
+
+@pytest.fixture(scope="module")
+def loc(e2e_map):
+    with Localizer.from_file(e2e_map) as loc:
+        yield loc
+
+
+def test_blank_and_noise_frames_are_rejected_with_a_reason(loc, e2e_scene):
+    seq = e2e_scene.test
+    items = must_reject_items(seq, [], 2)
+    assert [it["kind"] for it in items] == [k for k in KINDS for _ in range(2)]
+    blank_noise = [it for it in items if it["kind"] in ("blank", "noise")]
+    recs = evaluate_must_reject(loc, blank_noise, progress=False)
+    for r in recs:
+        assert not r["success"] and r["reason"], r
+        assert r["confidence"] < loc.options.min_confidence or not r["has_hypothesis"]
+
+
+def test_rejection_summary_reproduces_the_localizer(loc, e2e_scene):
+    # The summary recomputes accept decisions from the records; at the localizer's
+    # own threshold the curve must agree with what the localizer returned.
+    from benchmarks.evaluate import evaluate_sequence
+
+    seq = e2e_scene.test
+    frames, _ = evaluate_sequence(loc, seq, progress=False)
+    rejects = evaluate_must_reject(loc, must_reject_items(seq, [], 1), progress=False)
+    s = rejection_summary(frames, rejects, loc.options)
+    op = min(s["curve"], key=lambda c: abs(c["threshold"] - loc.options.min_confidence))
+    assert op["accepted"] == s["new"]["accepted"] == sum(f["success"] for f in frames)
+    assert s["must_reject"]["all"]["new"]["n"] == len(KINDS)
+    assert s["legacy"]["accepted"] >= s["new"]["accepted"]
