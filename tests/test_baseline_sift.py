@@ -107,7 +107,14 @@ def test_keyframes_localize_to_millimetres(tiny, loc, sift_map):
         dt, dr = pose_error(res.cam_from_world, invert_pose(f.T_wc))
         assert dt < 0.01 and dr < 0.5, (i, dt, dr)
         assert res.retrieved[0] == 3 * k  # a keyframe retrieves itself first
-        assert set(res.timings_ms) == {"extract", "retrieve", "match", "pnp", "total"}
+        assert set(res.timings_ms) == {
+            "extract",
+            "retrieve",
+            "match",
+            "pnp",
+            "accept",
+            "total",
+        }
         assert res.num_keypoints >= res.num_matches >= res.num_inliers >= 30
         assert res.num_candidates == sum(
             sift_map.offsets[j + 1] - sift_map.offsets[j] for j in res.retrieved

@@ -27,7 +27,8 @@ calibration data the test sets never see (``benchmarks/rejection.py --fit``, REA
 "Rejection"): the estimated probability that the pose is within 5 cm / 5 deg. A pose
 is accepted when the floor holds, it is not ambiguous and ``confidence >=
 min_confidence``. Cost: one extra RANSAC on the unexplained matches (capped at
-``second_iterations``) plus O(matches + visible landmarks) numpy.
+``second_iterations``; only for poses that pass the floor) plus O(matches + visible
+landmarks) numpy.
 """
 
 from __future__ import annotations
@@ -249,7 +250,7 @@ def assess(
     p2 = points2d if first_points2d is None else first_points2d
     lid = landmark_ids if first_landmark_ids is None else first_landmark_ids
     second, gap = 0, 0.0
-    if cfg.ambiguity_ratio <= 1.0:
+    if cfg.ambiguity_ratio <= 1.0 and not floor:  # a rejected pose needs no rival
         p3 = landmarks[lid]
         out = ~(_residuals(T, p2, p3, camera) < pnp_options.threshold_px)
         if out.sum() >= cfg.min_inliers:
