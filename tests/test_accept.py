@@ -144,6 +144,9 @@ def test_visibility_evidence_flags_a_pose_whose_keyframes_see_other_landmarks():
     assert v.evidence["keyframe_agreement"] == 0.0
     assert v.evidence["predicted_recall"] == 0.0
     assert v.evidence["retrieval_agrees"] == 0.0
+    # no retrieval (video prior): nothing to disagree with
+    _, v = _judge(p2, np.arange(200), xyz, keyframes=kf, retrieved=None)
+    assert v.evidence["retrieval_agrees"] == 1.0
 
 
 def test_floor_rules_give_their_reasons_and_confidence_threshold_rejects():

@@ -215,7 +215,7 @@ def assess(
     pnp_options: PnPOptions,
     *,
     keyframes: KeyframeIndex | None = None,
-    retrieved: tuple[int, ...] = (),
+    retrieved: tuple[int, ...] | None = (),
     first_points2d: np.ndarray | None = None,
     first_landmark_ids: np.ndarray | None = None,
 ) -> Assessment:
@@ -224,7 +224,8 @@ def assess(
 
     ``first_*``: the nearest-neighbour matches before guided re-matching, on which
     the second hypothesis runs (default: the same matches). ``keyframes`` enables the
-    visibility evidence (without it those features read 0).
+    visibility evidence (without it those features read 0); ``retrieved`` None
+    means no retrieval ran (a video prior culled the landmarks).
     """
     cfg = config
     n_match = len(points2d)
@@ -294,7 +295,12 @@ def assess(
             if n_pred:
                 pred_hit = np.isin(seen[inside], in_ids, assume_unique=True).sum()
                 recall = float(pred_hit / n_pred)
-        retr = float(bool({int(k) for k in near} & set(retrieved)))
+        # None: no retrieval ran (video prior), nothing to disagree with
+        retr = (
+            1.0
+            if retrieved is None
+            else float(bool({int(k) for k in near} & set(retrieved)))
+        )
     ev["keyframe_agreement"] = agree
     ev["predicted_recall"] = recall
     ev["retrieval_agrees"] = retr

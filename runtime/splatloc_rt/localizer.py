@@ -507,7 +507,8 @@ class Localizer:
         with timer.stage("accept"):
             verdict = assess(
                 pnp, kp[qi], ids[li], self._xyz, cam, self._accept, self._pnp,
-                keyframes=self._kf_index, retrieved=retrieved,
+                keyframes=self._kf_index,
+                retrieved=retrieved if prior is None else None,
                 first_points2d=kp[qi0], first_landmark_ids=ids[li0],
             )  # fmt: skip
         judged = {
