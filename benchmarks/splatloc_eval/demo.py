@@ -26,6 +26,7 @@ from splatloc_rt.cli_support import (
     setup_logging,
 )
 
+from .rejection import report_section
 from .report import (
     ar_overlay,
     draw_matches,
@@ -217,6 +218,25 @@ def step_viewpoint_scene(out: Path, preset: str, seed: int) -> Path:
     return data
 
 
+def step_other_place(out: Path, preset: str, seed: int) -> Path:
+    """The test split of another scene of the same preset (another seed): a place
+    the maps never saw, whose every frame must be rejected."""
+    from splatloc_train.synth.generate import generate
+
+    data = out / f"scene_{preset}_{seed}_test"
+    if (data / "meta.json").exists():
+        log(f"other place {data} exists, reused")
+        return data
+    log(f"generating another {preset!r} scene (seed {seed}), test split only ...")
+    generate(data, preset, seed=seed, test_only=True)
+    return data
+
+
+REJECT_SYNTHETIC = 40
+"""Must-reject frames per kind (blank, noise, blur, over-, under-exposed) made from
+the test split for the main map's evaluation: 200 beside the other place."""
+
+
 def train_config(preset: str, v: Variant | None = None):
     from splatloc_train.novel_views import NOVEL_VIEW_YAWS, NovelViewConfig
     from splatloc_train.train import PRESETS
@@ -329,10 +349,11 @@ def step_export(out: Path, spaces: dict[str, Path], variants) -> dict[str, Path]
 
 
 def run_eval(
-    map_path: Path, data: Path, dest: Path, descriptors: str, options=()
+    map_path: Path, data: Path, dest: Path, descriptors: str, options=(), extra=()
 ) -> dict:
     """Evaluate in a fresh process: its peak RSS is the torch-free runtime's.
-    ``options``: ``NAME=VALUE`` LocalizerOptions fields (``splatloc-eval --option``)."""
+    ``options``: ``NAME=VALUE`` LocalizerOptions fields (``splatloc-eval --option``);
+    ``extra``: more splatloc-eval arguments."""
     cmd = [
         sys.executable,
         "-m",
@@ -344,6 +365,7 @@ def run_eval(
         "--descriptors",
         descriptors,
         *(f"--option={o}" for o in options),
+        *extra,
     ]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     return json.loads((dest / "summary.json").read_text())
@@ -459,6 +481,7 @@ def write_index(
     meta: dict,
     gauss: list[dict],
     viewpoint: dict[str, list[dict]],
+    rejection: str,
 ):
     cols = [
         ("method", "name", ""),
@@ -532,6 +555,8 @@ def write_index(
         "![latency vs accuracy](latency_accuracy.png)",
         "",
         *_viewpoint_section(viewpoint),
+        rejection,
+        "",
         *_gaussian_section(gauss),
         "## Matches on test frames",
         "",
@@ -690,11 +715,15 @@ def main(argv: list[str] | None = None) -> int:
     data = step_scene(out, preset, a.seed)
     spaces = step_train(out, data, preset, variants)
     maps = step_export(out, spaces, variants)
+    other = step_other_place(out, preset, a.seed + 1)
+    reject_args = ("--must-reject", str(other), "--reject-synthetic")
+    reject_args += (str(REJECT_SYNTHETIC),)
     rows = []
     for v in variants:
         log(f"evaluating {v.name} ...")
         dest = out / "eval" / v.name.replace(" ", "_").replace(",", "")
-        s = run_eval(maps[v.name], data, dest, v.runtime_descriptors)
+        extra = reject_args if v is variants[0] else ()
+        s = run_eval(maps[v.name], data, dest, v.runtime_descriptors, extra=extra)
         rows.append(_row(v.name, v.description, s, _landmarks(maps[v.name])))
     log("evaluating the classical SIFT baseline ...")
     sift = run_sift_eval(data, out / "eval" / "sift")
@@ -760,7 +789,11 @@ def main(argv: list[str] | None = None) -> int:
         "test_frames": len(ds.test),
     }
     gauss = gaussian_summary(out, spaces, variants)
-    write_index(out, rows, bench, figs, meta, gauss, viewpoint)
+    rejection = report_section(
+        {f"{variants[0].name}, test split + must-reject queries": main_eval},
+        out / "report" / "rejection_curve.png",
+    )
+    write_index(out, rows, bench, figs, meta, gauss, viewpoint, rejection)
     (out / "report" / "results.json").write_text(json.dumps(rows, indent=2))
     r = rows[0]
     log(

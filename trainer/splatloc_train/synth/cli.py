@@ -78,6 +78,12 @@ def parser() -> argparse.ArgumentParser:
         "preset and seed are the same for every --overlap, so a map made from the "
         "full scene evaluates on it",
     )
+    p.add_argument(
+        "--twins",
+        action="store_true",
+        help="deliberate twins: the first room's furniture and posters are copied "
+        "into the other rooms where they fit (presets with several rooms)",
+    )
     add_common_arguments(p)
     return p
 
@@ -97,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
             overlap=args.overlap,
             test_only=args.test_only,
             progress=not args.quiet,
+            twins=args.twins,
         )
     except (ValueError, FileExistsError, RuntimeError) as e:
         return fail("splatloc-synth", str(e))
