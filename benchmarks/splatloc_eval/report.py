@@ -199,7 +199,8 @@ def plot_view_bins(results: dict[str, list[dict]], path: Path) -> None:
         ax.set_ylim(0, 100)
         ax.grid(alpha=0.3, axis="y")
     axes[0].set_ylabel("localized within 5 cm / 5° (%)")
-    fig.legend(loc="upper center", ncol=len(results) + 1, fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0, 1, 0.92))
+    # three columns: five methods and the target line fit the width in two rows
+    fig.legend(loc="upper center", ncol=3, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 0.86))
     fig.savefig(path)
     plt.close(fig)
