@@ -98,11 +98,11 @@ class LocalizerOptions:
     portrait or a steep look down at a wall sees the mapped textures turned, and a
     view 3x closer than the mapping sees them at a scale the extractor's two
     pyramid levels do not reach. On the room's viewpoint split the turns take
-    5cm/5deg from 60.7 to 65.3 % and the zoom to 71.3 %, 0 wrong poses (README,
-    "Decisions"). Each warp costs one extraction, paid only by frames the first
-    attempt rejects; flat (blank) frames are not retried, nor video frames
-    localized from a prior; with ``latency_budget_ms`` set, no warp starts once the
-    frame has spent it."""
+    5cm/5deg from 60.7 to 66.0 % and the zoom to 74.0 % (test split 98.0 to
+    99.3 %), 0 wrong poses (demo report; README, "Decisions"). Each warp costs
+    one extraction, paid only by frames the first attempt rejects; flat (blank)
+    frames are not retried, nor video frames localized from a prior; with
+    ``latency_budget_ms`` set, no warp starts once the frame has spent it."""
     min_confidence: float = AcceptConfig.min_confidence
     """Smallest ``LocalizeResult.confidence`` accepted (0: only the three rules above
     and the ambiguity test); see :mod:`splatloc_rt.accept`."""
