@@ -721,7 +721,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for v in variants:
         log(f"evaluating {v.name} ...")
-        dest = out / "eval" / v.name.replace(" ", "_").replace(",", "")
+        dest = out / "eval" / _folder(v.name)
         extra = reject_args if v is variants[0] else ()
         s = run_eval(maps[v.name], data, dest, v.runtime_descriptors, extra=extra)
         rows.append(_row(v.name, v.description, s, _landmarks(maps[v.name])))
@@ -742,13 +742,13 @@ def main(argv: list[str] | None = None) -> int:
         if v.name not in VIEWPOINT_ROWS:
             continue
         log(f"evaluating {v.name} on the viewpoint split ...")
-        dest = out / "eval_viewpoint" / v.name.replace(" ", "_").replace(",", "")
+        dest = out / "eval_viewpoint" / _folder(v.name)
         s = run_eval(maps[v.name], vp_data, dest, v.runtime_descriptors)
         viewpoint[v.name] = s["view_bins"]
         vp_summary[v.name] = s
     for name, options in VIEWPOINT_ABLATIONS.items():
         log(f"evaluating {name} on the viewpoint split ...")
-        dest = out / "eval_viewpoint" / name.replace(" ", "_").replace(",", "")
+        dest = out / "eval_viewpoint" / _folder(name)
         v = variants[0]
         s = run_eval(maps[v.name], vp_data, dest, v.runtime_descriptors, options)
         viewpoint[name] = s["view_bins"]
@@ -777,7 +777,7 @@ def main(argv: list[str] | None = None) -> int:
     (out / "report" / "latency_accuracy.png").write_bytes(
         (out / "bench" / "latency_accuracy.png").read_bytes()
     )
-    main_eval = out / "eval" / variants[0].name.replace(" ", "_").replace(",", "")
+    main_eval = out / "eval" / _folder(variants[0].name)
     figs = make_figures(out, data, main_map, load_records(main_eval))
     from splatloc_train.data import open_dataset
 
@@ -803,6 +803,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"report: {out / 'report' / 'index.md'}")
     return 0
+
+
+def _folder(name: str) -> str:
+    """A row name as the folder its evaluation writes ("ours, t16" -> "ours_t16")."""
+    return name.replace(" ", "_").replace(",", "")
 
 
 def _landmarks(path: Path) -> int:

@@ -31,7 +31,7 @@ from .camera import Camera
 from .cull import in_frustum, limit, visible_from_keyframes
 from .decode import DescriptorSource
 from .extract import Extractor, Features, check_rgb
-from .geometry import matrix_to_quat_wxyz, pose_error
+from .geometry import camera_center, matrix_to_quat_wxyz, pose_error
 from .graph_check import check_decoder
 from .mapfile import MapFile
 from .match import match_descriptors, match_guided
@@ -234,10 +234,11 @@ class LocalizeResult:
         return " ".join([name, *(repr(float(v)) for v in vals)])
 
 
-_RIVAL_SUPPORT = 0.5
-"""A second warp's pose with this share of the best one's inliers is a rival."""
 _RIVAL_DISTANCE_M, _RIVAL_ANGLE_DEG = 0.05, 5.0
-"""Rival poses farther apart than this make the frame ambiguous (the recall bar)."""
+"""Two warps' poses farther apart than this, the second with ``ambiguity_ratio`` of
+the first's inliers, make the frame ambiguous. The recall bar, tighter than the
+second-hypothesis test's 0.5 m / 10 deg (:mod:`.accept`): both poses passed every
+rule already, so any disagreement beyond the error users accept is a twin."""
 _ZOOM_SLACK = 4.0 / 3.0
 """A pose from a query zoomed out by s must be within (4/3) s of its inliers'
 keyframe distance: at least 1.5x closer for s = 0.5, where the unwarped query's
@@ -492,9 +493,9 @@ class Localizer:
     ) -> LocalizeResult:
         """Every warp of ``query_warps`` (within the latency budget); the accepted
         pose with most inliers wins, unless another warp accepted a pose elsewhere
-        with at least half its support: repeated textures seen turned make such
-        twins (room viewpoint split: a -90deg turn gave 213 inliers 36 cm off,
-        -45deg 352 inliers on the right pose), and that frame is rejected."""
+        with ``ambiguity_ratio`` (0.5) of its support: repeated textures seen
+        turned make such twins (room viewpoint split: a -90deg turn gave 213
+        inliers 36 cm off, -45deg 352 on the right pose); that frame is rejected."""
         budget = self.options.latency_budget_ms
         tried: list[str] = []
         accepted: list[LocalizeResult] = []
@@ -517,7 +518,8 @@ class Localizer:
         best = accepted[0]
         for other in accepted[1:]:
             dt, dr = pose_error(other.cam_from_world, best.cam_from_world)
-            if other.num_inliers >= _RIVAL_SUPPORT * best.num_inliers and (
+            support = self.options.ambiguity_ratio * best.num_inliers
+            if other.num_inliers >= support and (
                 dt > _RIVAL_DISTANCE_M or dr > _RIVAL_ANGLE_DEG
             ):
                 return replace(
@@ -538,7 +540,7 @@ class Localizer:
         found at the wrong scale (room viewpoint split, zoom 0.5: right poses have
         a median distance ratio of 0.30-0.58, the one wrong pose 0.72, 1.4 m off)."""
         ids = res.inliers[res.inliers[:, 3] > 0, 2].astype(np.int64)
-        centre = -res.cam_from_world[:3, :3].T @ res.cam_from_world[:3, 3]
+        centre = camera_center(res.cam_from_world)
         seen = self._keyframe_distance()[ids]
         ok = np.isfinite(seen)
         if not ok.any():
@@ -550,12 +552,10 @@ class Localizer:
         """Per landmark, its distance to the nearest keyframe that sees it (inf for
         none); computed once, on the first zoomed query."""
         if self._kf_distance is None:
-            kf = self._map.keyframes
-            offsets = np.asarray(kf.visible_offsets, np.int64)
-            idx = np.asarray(kf.visible_indices, np.int64)
-            owner = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
-            centres = np.asarray(kf.camera_to_world, np.float64)[:, :3, 3]
-            dist = np.linalg.norm(self._xyz[idx] - centres[owner], axis=1)
+            kf = self._kf_index
+            owner = np.repeat(np.arange(len(kf.offsets) - 1), np.diff(kf.offsets))
+            idx = np.asarray(kf.indices, np.int64)
+            dist = np.linalg.norm(self._xyz[idx] - kf.centres[owner], axis=1)
             best = np.full(len(self._xyz), np.inf)
             np.minimum.at(best, idx, dist)
             self._kf_distance = best
