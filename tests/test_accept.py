@@ -6,6 +6,7 @@ import pytest
 
 from splatloc_eval.rejection import (
     KINDS,
+    OTHER,
     clopper_pearson,
     evaluate_must_reject,
     fit_weights,
@@ -192,6 +193,7 @@ def test_bad_accept_config_is_explained(kw, match):
     [
         ({"min_confidence": -0.1}, "LocalizerOptions.min_confidence"),
         ({"ambiguity_ratio": 0}, "LocalizerOptions.ambiguity_ratio"),
+        ({"prosac_order": "ratio"}, "prosac_order must be 'margin' or 'similarity'"),
     ],
 )
 def test_bad_localizer_options_are_explained(kw, match):
@@ -256,6 +258,34 @@ def test_blank_and_noise_frames_are_rejected_with_a_reason(loc, e2e_scene):
     for r in recs:
         assert not r["success"] and r["reason"], r
         assert r["confidence"] < loc.options.min_confidence or not r["has_hypothesis"]
+
+
+def test_must_reject_frames_with_content_are_scored_against_their_source(e2e_scene):
+    seq = e2e_scene.test
+    items = must_reject_items(seq, [], 1)
+    assert {it["kind"]: it["T_wc"] is None for it in items} == {
+        "blank": True, "noise": True, "blur": False, "overexposed": False,
+        "underexposed": False,
+    }  # fmt: skip
+
+    def rec(kind, ok, err_m):
+        return {"kind": kind, "success": ok, "num_inliers": 200, "num_matches": 400,
+                "reprojection_error_px": 1.0, "has_hypothesis": True,
+                "ambiguous": False, "confidence": 0.9, "h_t_err_m": err_m,
+                "h_r_err_deg": 0.1, "timings_ms": {}}  # fmt: skip
+
+    rejects = [
+        rec("overexposed", True, 0.01),  # right about its source: accepted, not wrong
+        rec("overexposed", True, 0.30),  # 30 cm off: wrong
+        rec("blur", False, 0.01),
+        rec(OTHER, True, float("inf")),  # another place: always wrong
+    ]
+    s = rejection_summary([rec("test", True, 0.01)], rejects, LocalizerOptions())
+    over, every = s["must_reject"]["overexposed"]["new"], s["must_reject"]["all"]["new"]
+    assert (over["k"], over["accepted"], over["n"]) == (1, 2, 2)
+    assert (every["k"], every["accepted"], every["n"]) == (2, 3, 4)
+    op = min(s["curve"], key=lambda c: abs(c["threshold"] - 0.5))
+    assert op["must_reject_wrong"] == 2
 
 
 def test_rejection_summary_reproduces_the_localizer(loc, e2e_scene):

@@ -66,13 +66,17 @@ def test_matching_equals_reference():
     truth = rng.choice(400, 150, replace=False)
     noisy = lm[truth] + 0.15 * rng.normal(size=(150, 64))
     q = unit(np.r_[noisy, rng.normal(size=(50, 64))]).astype(np.float32)
-    qi, li, sim = match_descriptors(q, lm, ratio=0.9, min_similarity=0.3)
+    qi, li, sim, margin = match_descriptors(q, lm, ratio=0.9, min_similarity=0.3)
     pairs = list(zip(qi.tolist(), li.tolist(), strict=True))
     assert pairs == reference_matches(q, lm, 0.9, 0.3)
     assert np.allclose(sim, np.sum(q[qi] * lm[li], 1), atol=1e-6)
+    second = np.sort(q[qi] @ lm.T, axis=1)[:, -2]
+    assert np.allclose(margin, sim - second, atol=1e-6) and np.all(margin >= 0)
     correct = np.mean(li[qi < 150] == truth[qi[qi < 150]])
     assert correct > 0.95 and (qi >= 150).sum() < 5
-    qi2, li2, _ = match_descriptors(q, lm, mutual=False, ratio=1.0, min_similarity=0.3)
+    qi2, li2, _, _ = match_descriptors(
+        q, lm, mutual=False, ratio=1.0, min_similarity=0.3
+    )
     pairs2 = list(zip(qi2.tolist(), li2.tolist(), strict=True))
     assert pairs2 == reference_matches(q, lm, 1.0, 0.3, mutual=False)
     assert len(qi2) >= len(qi)
@@ -83,6 +87,10 @@ def test_matching_degenerate_inputs():
     assert match_descriptors(e, unit(np.ones((3, 8))))[0].size == 0
     one = unit(np.ones((1, 8), np.float32))
     assert match_descriptors(one, one)[0].tolist() == [0]  # a single landmark: no ratio
+    assert np.allclose(match_descriptors(one, one).margin, 2.0)  # no competitor: 1 + 1
+    twins = unit(np.array([[1.0, 1.0, 0.0], [1.0, 0.0, 1.0]], np.float32))
+    halfway = unit(np.array([[2.0, 1.0, 1.0]], np.float32))
+    assert np.allclose(match_descriptors(halfway, twins).margin, 0.0, atol=1e-6)
     with pytest.raises(ValueError, match="one D"):
         match_descriptors(np.zeros((2, 8)), np.zeros((2, 7)))
 

@@ -69,6 +69,14 @@ class LocalizerOptions:
     far from the mapping path keep 5-10 % inliers among 1500 nearest-neighbour
     matches, too few for 2000 uniform samples (room viewpoint split: 55.3 % at
     5cm/5deg against MAGSAC's 50.7 %, test split 93.3 % against 86.7 %)."""
+    prosac_order: str = "margin"
+    """The order matches go to PnP (PROSAC samples the first ones first): "margin",
+    by how much more similar the landmark is than the query's second most similar
+    one, or "similarity", by cosine. In a close-up most matches are wrong at
+    similarity 0.85-0.95, and similar-looking neighbours of the right landmark rank
+    about as high as it; the margin ranks the right ones 2-3x more often among the
+    first 100 (room test frames 105-120, 11-22 vs 23-36 of 100 with fused
+    descriptors, 6-13 vs 15-32 baked from the field)."""
     guided_radius_px: float = 6.0
     """After a first pose with ``min_inliers`` inliers, every keypoint is re-matched
     among the landmarks that project within this radius, and the pose re-estimated
@@ -171,6 +179,11 @@ class LocalizerOptions:
             )
         if not self.ransac_threshold_px > 0:
             raise ValueError("LocalizerOptions.ransac_threshold_px must be > 0")
+        if self.prosac_order not in ("margin", "similarity"):
+            raise ValueError(
+                "LocalizerOptions.prosac_order must be 'margin' or 'similarity', "
+                f"got {self.prosac_order!r}"
+            )
         for name in ("latency_budget_ms", "memory_budget_mb"):
             v = getattr(self, name)
             if v is not None and not v > 0:
@@ -622,16 +635,19 @@ class Localizer:
         with timer.stage("decode"):
             lm_desc = self._descriptors(ids)
         with timer.stage("match"):
-            qi, li, sim = match_descriptors(
+            m = match_descriptors(
                 desc,
                 lm_desc,
                 mutual=self.options.mutual,
                 ratio=self.options.ratio_test,
                 min_similarity=self.options.min_similarity,
             )
-            # most similar first: PROSAC samples from the top of the list
-            order = np.argsort(-sim, kind="stable")
-            qi, li = qi[order], li[order]
+            # best first: PROSAC samples from the top of the list
+            quality = (
+                m.margin if self.options.prosac_order == "margin" else m.similarity
+            )
+            order = np.argsort(-quality, kind="stable")
+            qi, li = m.query[order], m.landmark[order]
         common = {
             "num_keypoints": len(kp),
             "num_candidates": len(ids),

@@ -10,7 +10,25 @@ matches than wrong ones (README, "Matching").
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
+
+
+class Matches(NamedTuple):
+    """Nearest-neighbour matches, one row per kept query keypoint."""
+
+    query: np.ndarray
+    """(K,) int64 query keypoint indices."""
+    landmark: np.ndarray
+    """(K,) int64 landmark indices."""
+    similarity: np.ndarray
+    """(K,) float32 cosine similarity of the pair."""
+    margin: np.ndarray
+    """(K,) float32 similarity minus that of the query's second most similar
+    landmark (1 + similarity with a single landmark): how distinctive the match is,
+    the order PROSAC samples best (:class:`~splatloc_rt.localizer.LocalizerOptions`
+    ``prosac_order``)."""
 
 
 def match_descriptors(
@@ -20,14 +38,13 @@ def match_descriptors(
     mutual: bool = True,
     ratio: float = 0.9,
     min_similarity: float = 0.0,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> Matches:
     """Match unit descriptors query (M, D) to landmarks (N, D).
 
     A pair (i, j) is kept when j is i's nearest landmark, (if ``mutual``) i is j's
     nearest query, the cosine similarity is >= ``min_similarity`` and the distance
     ratio to i's second nearest landmark is < ``ratio`` (distances on the unit sphere,
-    sqrt(2 - 2 cos); ratio >= 1 disables the test). Returns (query idx, landmark idx,
-    similarity).
+    sqrt(2 - 2 cos); ratio >= 1 disables the test).
     """
     q = np.asarray(query, dtype=np.float32)
     lm = np.asarray(landmarks, dtype=np.float32)
@@ -37,20 +54,25 @@ def match_descriptors(
         )
     empty = np.zeros(0, np.int64)
     if len(q) == 0 or len(lm) == 0:
-        return empty, empty, np.zeros(0, np.float32)
+        none = np.zeros(0, np.float32)
+        return Matches(empty, empty, none, none)
     sim = q @ lm.T
+    rows = np.arange(len(q))
     nn = np.argmax(sim, axis=1)
-    best = sim[np.arange(len(q)), nn]
+    best = sim[rows, nn]
     keep = best >= min_similarity
     if mutual:
-        keep &= np.argmax(sim, axis=0)[nn] == np.arange(len(q))
+        keep &= np.argmax(sim, axis=0)[nn] == rows
+    second = np.full(len(q), -1.0, np.float32)
+    if lm.shape[0] > 1:
+        sim[rows, nn] = -np.inf  # the matrix is ours: no copy for the second best
+        second = sim.max(axis=1)
     if ratio < 1.0 and lm.shape[0] > 1:
-        second = np.partition(sim, -2, axis=1)[:, -2]
         d1 = np.sqrt(np.maximum(2.0 - 2.0 * best, 0.0))
         d2 = np.sqrt(np.maximum(2.0 - 2.0 * second, 0.0))
         keep &= d1 < ratio * d2
     qi = np.flatnonzero(keep)
-    return qi, nn[qi].astype(np.int64), best[qi]
+    return Matches(qi, nn[qi].astype(np.int64), best[qi], best[qi] - second[qi])
 
 
 def match_guided(

@@ -376,7 +376,7 @@ class SiftLocalizer:
         qi, pid, sim = [], [], []
         for k in retrieved:
             a, b = int(m.offsets[k]), int(m.offsets[k + 1])
-            q, j, s = match_descriptors(
+            q, j, s, _ = match_descriptors(
                 desc,
                 root_sift(m.descriptors[a:b]),
                 mutual=cfg.mutual,
