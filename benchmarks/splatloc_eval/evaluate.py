@@ -313,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
             from .rejection import evaluate_must_reject, must_reject_items
 
             items = must_reject_items(seq, reject_seqs, a.reject_synthetic)
-            rejects = evaluate_must_reject(loc, items)
+            rejects = evaluate_must_reject(loc, items, progress=not a.quiet)
     summary["peak_rss_mb"] = peak_resident_bytes() / 2**20
     summary["map_bytes"] = Path(a.map).stat().st_size
     bins = score_viewpoints(records, summary, a.data, a.split)

@@ -9,8 +9,13 @@ rejection.md``, "How to evaluate"):
 - *must-reject* queries: the test split of another place (``splatloc-eval
   --must-reject DATA``) and frames made from the evaluated split (``--reject-synthetic
   N``): blank (one flat grey), noise (uniform random pixels), blur (Gaussian, sigma 20
-  px), over-exposed (x6, clipped) and under-exposed (x0.04, 8-bit quantized). Every
-  accepted pose on them is wrong, whatever its error;
+  px), over-exposed (x6, clipped) and under-exposed (x0.04, 8-bit quantized). On
+  another place, blank and noise frames every accepted pose is wrong, whatever its
+  error. Blur and exposure keep the source frame's content, so there an accepted
+  pose is wrong only when it is more than 5 cm / 5 deg off the source frame's ground
+  truth, as on the test split (the first definition counted a right pose of an
+  over-exposed frame as a wrong accept, and the confidence fit learnt to distrust
+  right poses); the accepted count is reported beside the wrong one;
 - the curve moves the ``min_confidence`` threshold with every other rule fixed, from
   the per-frame confidence and hypothesis error the eval records, so it is recomputed
   from ``frames.jsonl`` / ``rejects.jsonl`` by anyone;
@@ -37,6 +42,8 @@ from .metrics import VIEW_BIN_THRESHOLD
 
 KINDS: tuple[str, ...] = ("blank", "noise", "blur", "overexposed", "underexposed")
 """Synthetic must-reject kinds, made from the evaluated split's frames."""
+CONTENTLESS: tuple[str, ...] = ("blank", "noise")
+"""Kinds whose pixels keep nothing of their source frame: no ground truth."""
 OTHER = "other_place"
 """Kind of the frames of another place (``--must-reject``)."""
 THRESHOLDS = np.round(np.linspace(0.0, 1.0, 41), 4)
@@ -65,7 +72,8 @@ def must_reject_items(seq, reject_seqs, n_synthetic: int, seed: int = 0) -> list
     """Must-reject queries: every frame of each ``(name, Sequence)`` in
     ``reject_seqs`` and ``n_synthetic`` frames per :data:`KINDS` made from frames of
     ``seq`` spread over it. Each item: ``name``, ``kind``, ``camera``, ``T_wc``
-    (ground truth of the source frame, None for another place) and ``load()``."""
+    (ground truth of the source frame; None for another place and
+    :data:`CONTENTLESS` kinds) and ``load()``."""
     items: list[dict] = []
     for src, s in reject_seqs:
         for i in range(len(s)):
@@ -90,7 +98,7 @@ def must_reject_items(seq, reject_seqs, n_synthetic: int, seed: int = 0) -> list
                         "name": f"{kind}/{seq.names[i]}",
                         "kind": kind,
                         "camera": seq.camera,
-                        "T_wc": seq.T_wc[i],
+                        "T_wc": None if kind in CONTENTLESS else seq.T_wc[i],
                         "load": (
                             lambda i=i, kind=kind, rng=rng: perturb(
                                 seq[i].rgb, kind, rng
@@ -105,8 +113,8 @@ def evaluate_must_reject(
     localizer, items: list[dict], progress: bool = True
 ) -> list[dict]:
     """Localize each must-reject item; one record per item (``accepted``,
-    ``confidence``, ``ambiguous``, ``reason``, evidence, the hypothesis error against
-    the source frame's ground truth where it has one: informational only)."""
+    ``confidence``, ``ambiguous``, ``reason``, evidence, and the hypothesis error
+    against the source frame's ground truth where it has one)."""
     from tqdm import tqdm
 
     from .evaluate import judged_fields
@@ -210,9 +218,9 @@ def rejection_summary(records: list[dict], rejects: list[dict], opts) -> dict:
             if not m.any():
                 continue
             kinds[k] = {
-                "legacy": _rate(int((b["floor"] & m).sum()), int(m.sum())),
-                "new": _rate(int((b["success"] & m).sum()), int(m.sum())),
-                "legacy_correct_pose": int((b["floor"] & m & b["correct"]).sum()),
+                rule: _rate(int((acc & m & ~b["correct"]).sum()), int(m.sum()))
+                | {"accepted": int((acc & m).sum())}
+                for rule, acc in (("legacy", b["floor"]), ("new", b["success"]))
             }
     out["must_reject"] = kinds
     curve = []
@@ -227,8 +235,8 @@ def rejection_summary(records: list[dict], rejects: list[dict], opts) -> dict:
             "wrong_per_accepted": wrong / acc.sum() if acc.sum() else 0.0,
         }
         if rejects:
-            racc = b["floor"] & ~b["amb"] & (b["conf"] >= t)
-            row["must_reject_accepted"] = int(racc.sum())
+            racc = b["floor"] & ~b["amb"] & (b["conf"] >= t) & ~b["correct"]
+            row["must_reject_wrong"] = int(racc.sum())
             row["must_reject_rate"] = float(racc.mean())
         curve.append(row)
     out["curve"] = curve
@@ -268,9 +276,10 @@ def format_rejection(s: dict) -> str:
             f"({amb['flagged_wrong']}) |"
         )
     for k, v in s.get("must_reject", {}).items():
-        lines.append(
-            f"| must-reject {k}: accepted | {_pct(v['legacy'])} | {_pct(v['new'])} |"
-        )
+        cells = [
+            f"{_pct(v[r])} ({v[r]['accepted']} accepted)" for r in ("legacy", "new")
+        ]
+        lines.append(f"| must-reject {k}: wrong accepts | {' | '.join(cells)} |")
     if "accept_ms_median" in s:
         lines.append(
             f"\naccept stage: median {s['accept_ms_median']:.1f} ms, "
@@ -322,7 +331,7 @@ def plot_curve(
             ax.plot(100 * op[key], 100 * op["recall"], "o", ms=10, mfc="none",
                     color=line.get_color())  # fmt: skip
     axes[0].set_xlabel("wrong among accepted, test split (%)")
-    axes[1].set_xlabel("must-reject queries accepted (%)")
+    axes[1].set_xlabel("must-reject queries given a wrong pose (%)")
     for ax in axes:
         ax.axvline(1.0, color="grey", ls="--", lw=0.8)
         ax.set_ylabel("recall at 5cm/5° (%)")
@@ -364,18 +373,15 @@ def fit_weights(
 ) -> tuple[float, ...]:
     """Logistic (Platt) weights, intercept first: label 1 when the hypothesis is
     within 5 cm / 5 deg. ``positives_pool``: records with ground truth (both labels
-    occur); ``negatives``: must-reject records (label 0). Only records with a
+    occur); ``negatives``: must-reject records (label 0 unless a blurred or exposed
+    frame's hypothesis is right about its source frame). Only records with a
     hypothesis take part. Newton's method with an L2 penalty on the weights."""
     tm, rd = VIEW_BIN_THRESHOLD
     recs, y = [], []
-    for r in positives_pool:
+    for r in positives_pool + negatives:
         if r.get("has_hypothesis") and r.get("evidence"):
             recs.append(r)
             y.append(float(r["h_t_err_m"] <= tm and r["h_r_err_deg"] <= rd))
-    for r in negatives:
-        if r.get("has_hypothesis") and r.get("evidence"):
-            recs.append(r)
-            y.append(0.0)
     X = np.c_[np.ones(len(recs)), _design(recs)]
     y = np.array(y)
     w = np.zeros(X.shape[1])
@@ -431,7 +437,7 @@ def main(argv: list[str] | None = None) -> int:
                     pooled[rule][0] += every[rule]["k"]
                     pooled[rule][1] += every[rule]["n"]
         if len(a.runs) > 1:
-            print("must-reject, all runs pooled: "
+            print("must-reject wrong accepts, all runs pooled: "
                   f"legacy {_pct(_rate(*pooled['legacy']))}, "
                   f"new {_pct(_rate(*pooled['new']))}")  # fmt: skip
         return 0
