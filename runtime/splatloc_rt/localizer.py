@@ -74,9 +74,12 @@ class LocalizerOptions:
     by how much more similar the landmark is than the query's second most similar
     one, or "similarity", by cosine. In a close-up most matches are wrong at
     similarity 0.85-0.95, and similar-looking neighbours of the right landmark rank
-    about as high as it; the margin ranks the right ones 2-3x more often among the
-    first 100 (room test frames 105-120, 11-22 vs 23-36 of 100 with fused
-    descriptors, 6-13 vs 15-32 baked from the field)."""
+    about as high as it; the margin puts 2-3x more right ones among the first 100.
+    Room demo maps, 5cm/5deg, similarity -> margin (``splatloc-eval MAP DATA
+    --option prosac_order=similarity`` for the first): test split 99.3 -> 100 %
+    (field-baked 90.0 -> 100 %, decoder 92.0 -> 100 %), viewpoint split 74.0 ->
+    76.7 % (2-3x closer 58.3 -> 83.3 %), with one wrong pose on an infeasible
+    frame where there was none."""
     guided_radius_px: float = 6.0
     """After a first pose with ``min_inliers`` inliers, every keypoint is re-matched
     among the landmarks that project within this radius, and the pose re-estimated
