@@ -174,3 +174,50 @@ def test_guided_matching_picks_the_best_nearby_landmark():
         q2, np.array([[12, 10], [12, 11]], np.float32), lm, luv, radius_px=5.0
     )
     assert qi.tolist() == [0] and li.tolist() == [1]
+
+
+def _pairs_dense(a, b, radius):
+    """The dense test pairs_within replaced: every pair, float32, behind = 1e9."""
+    b = np.where(np.isfinite(b), b, np.float32(1e9))
+    dx = a[:, 0, None] - b[None, :, 0]
+    dy = a[:, 1, None] - b[None, :, 1]
+    return np.nonzero(dx * dx + dy * dy <= np.float32(radius * radius))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_pairs_within_equals_the_dense_test(seed):
+    from splatloc_rt.match import pairs_within
+
+    rng = np.random.default_rng(seed)
+    radius = [6.0, 0.5, 40.0, 6.0, 3.0, 1e-3][seed]
+    a = rng.uniform(-20, 660, (300, 2)).astype(np.float32)
+    b = rng.uniform(-50, 700, (900, 2)).astype(np.float32)
+    # pairs exactly at, just inside and just outside the radius; shared points
+    b[:100] = a[:100] + np.float32(radius) * rng.choice([-1, 1], (100, 1)) * [1, 0]
+    b[100:200] = np.nextafter(b[:100], np.float32(1e9))
+    b[200:220] = a[200:220]
+    b[220:240] = np.nan
+    b[240:250] = [1e9, 1e9]
+    b[250:255] = np.inf
+    a[290:] = np.nan
+    want = _pairs_dense(a, b, radius)
+    got = pairs_within(a, b, radius)
+    assert len(want[0]) > 60  # the test has pairs to get wrong
+    for w, g in zip(want, got, strict=True):
+        np.testing.assert_array_equal(g, w)
+        assert g.dtype == np.int64
+
+
+def test_pairs_within_clustered_and_degenerate():
+    from splatloc_rt.match import pairs_within
+
+    rng = np.random.default_rng(9)
+    a = np.repeat(rng.uniform(0, 10, (3, 2)), 50, 0).astype(np.float32)
+    b = (a[::2] + rng.normal(0, 2, (75, 2))).astype(np.float32)
+    for r in (0.0, 2.0, 1e4):
+        for w, g in zip(_pairs_dense(a, b, r), pairs_within(a, b, r), strict=True):
+            np.testing.assert_array_equal(g, w)
+    one = np.zeros((1, 2), np.float32)
+    assert [x.tolist() for x in pairs_within(one, one, 0.0)] == [[0], [0]]
+    assert [len(x) for x in pairs_within(one[:0], one, 5.0)] == [0, 0]
+    assert [len(x) for x in pairs_within(one, one[:0], 5.0)] == [0, 0]

@@ -76,10 +76,7 @@ def match_guided(
     empty = np.zeros(0, np.int64)
     if len(q) == 0 or len(lm) == 0:
         return empty, empty, np.zeros(0, np.float32)
-    luv = np.where(np.isfinite(luv), luv, np.float32(1e9))  # behind the camera
-    dx = quv[:, 0, None] - luv[None, :, 0]
-    dy = quv[:, 1, None] - luv[None, :, 1]
-    qi, li = np.nonzero(dx * dx + dy * dy <= np.float32(radius_px * radius_px))
+    qi, li = pairs_within(quv, luv, radius_px)  # NaN rows (behind) pair with none
     if len(qi) == 0:
         return empty, empty, np.zeros(0, np.float32)
     sim = np.einsum("nd,nd->n", q[qi], lm[li])
@@ -94,3 +91,49 @@ def match_guided(
         sel = np.sort(order[first])
         qi, li, sim = qi[sel], li[sel], sim[sel]
     return qi.astype(np.int64), li.astype(np.int64), sim
+
+
+def pairs_within(
+    a: np.ndarray, b: np.ndarray, radius: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """All (i, j) with float32 ``|a[i] - b[j]|^2 <= radius^2``, ordered by (i, j)
+    (as ``np.nonzero`` of the dense (len(a), len(b)) test, which took two thirds
+    of guided matching's time on 1536 keypoints x 2610 landmarks). Points go into
+    grid cells a little wider than ``radius``; only the 3 x 3 cells around each
+    ``a[i]`` are tested, with the dense test's float32 arithmetic."""
+    empty = np.zeros(0, np.int64)
+    a = np.asarray(a, np.float32)
+    b = np.asarray(b, np.float32)
+    ia = np.flatnonzero(np.isfinite(a).all(1))  # NaN or Inf is near nothing
+    a = a[ia]
+    r2 = np.float32(radius * radius)
+    if len(a) == 0 or len(b) == 0 or not r2 >= 0:
+        return empty, empty
+    # wider than radius by a margin over float32 rounding, so a pair the test
+    # keeps is never two cells apart; at most 4096 cells a side
+    lo, hi = a.min(0).astype(np.float64), a.max(0).astype(np.float64)
+    cell = max(abs(float(radius)) * 1.001 + 1e-6, float((hi - lo).max()) / 4096)
+    near = np.flatnonzero(
+        np.all((b >= lo - 2 * cell) & (b <= hi + 2 * cell), axis=1)
+    )  # the rest is farther than a cell from every a
+    if len(near) == 0:
+        return empty, empty
+    ncol = int((hi[0] - lo[0]) // cell) + 5
+    cb = ((b[near] - lo) // cell).astype(np.int64) + 2  # columns/rows >= 0
+    key = cb[:, 1] * ncol + cb[:, 0]
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    ca = ((a - lo) // cell).astype(np.int64) + 2
+    rows = ca[:, 1, None] + np.arange(-1, 2)  # (len(a), 3): the row above, own, below
+    start = np.searchsorted(key, rows * ncol + ca[:, 0, None] - 1, "left")
+    stop = np.searchsorted(key, rows * ncol + ca[:, 0, None] + 1, "right")
+    count = (stop - start).ravel()
+    i = np.repeat(np.repeat(np.arange(len(a)), 3), count)
+    first = np.repeat(start.ravel() - np.cumsum(count) + count, count)
+    j = near[order[first + np.arange(len(i))]]
+    dx = a[i, 0] - b[j, 0]
+    dy = a[i, 1] - b[j, 1]
+    keep = dx * dx + dy * dy <= r2
+    i, j = ia[i[keep]], j[keep]
+    by_pair = np.argsort(i * len(b) + j)
+    return i[by_pair], j[by_pair]
