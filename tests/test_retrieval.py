@@ -60,3 +60,19 @@ def test_bad_input_is_explained():
         learn_codebook(np.zeros((3, 8)), 5)
     with pytest.raises(ValueError, match="k must be"):
         rank(np.zeros(2), np.zeros((3, 2)), 0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_vlad_residual_sums_equal_add_at(seed):
+    from splatloc_rt.retrieval import _residual_sums
+
+    rng = np.random.default_rng(seed)
+    cb = unit(rng.normal(size=(16, 32))).astype(np.float32)
+    local = unit(rng.normal(size=(int(rng.integers(1, 900)), 32))).astype(np.float32)
+    a = assign(local, cb)
+    a[a == 3] = 4  # a centroid nobody is nearest to
+    want = np.zeros_like(cb)
+    np.add.at(want, a, local - cb[a])  # the implementation it replaced
+    got = _residual_sums(local, cb, a)
+    assert got.dtype == np.float32 and not got[3].any()
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)

@@ -39,17 +39,27 @@ def assign(local: np.ndarray, codebook: np.ndarray) -> np.ndarray:
 def vlad(local: np.ndarray, codebook: np.ndarray) -> np.ndarray:
     """VLAD global descriptor (C*D,) float32, unit norm (all zeros when N == 0)."""
     local, codebook = _check(local, codebook)
-    C, D = codebook.shape
-    out = np.zeros((C, D), np.float32)
     if len(local):
-        a = assign(local, codebook)
-        np.add.at(out, a, local - codebook[a])
+        out = _residual_sums(local, codebook, assign(local, codebook))
         n = np.linalg.norm(out, axis=1, keepdims=True)
         out = np.divide(out, n, out=np.zeros_like(out), where=n > 0)
+    else:
+        out = np.zeros(codebook.shape, np.float32)
     v = out.ravel()
     v = np.sign(v) * np.sqrt(np.abs(v))
     n = float(np.linalg.norm(v))
     return v / n if n > 0 else v
+
+
+def _residual_sums(local: np.ndarray, codebook: np.ndarray, a: np.ndarray):
+    """(C, D) sums of ``local - codebook[a]`` per centroid: one ``reduceat`` over
+    the descriptors sorted by centroid (``np.add.at`` took 2/3 of ``vlad``)."""
+    order = np.argsort(a, kind="stable")
+    a = a[order]
+    start = np.flatnonzero(np.r_[True, a[1:] != a[:-1]])
+    out = np.zeros(codebook.shape, np.float32)
+    out[a[start]] = np.add.reduceat(local[order] - codebook[a], start, axis=0)
+    return out
 
 
 def rank(
