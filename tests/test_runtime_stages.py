@@ -101,10 +101,12 @@ def synthetic_scene(n=300, outliers=0.5, noise_px=0.5, seed=2):
     return obs, pw, T_cw, ~bad
 
 
+@pytest.mark.parametrize("lo", [True, False])
 @pytest.mark.parametrize("backend", ["usac_magsac", "usac_prosac", "ransac_p3p"])
-def test_pnp_recovers_pose_with_half_outliers(backend):
+def test_pnp_recovers_pose_with_half_outliers(backend, lo):
     p2, p3, T_cw, good = synthetic_scene()
-    res = estimate_pose(p2, p3, CAM, PnPOptions(backend=backend, threshold_px=3))
+    opt = PnPOptions(backend=backend, threshold_px=3, local_optimization=lo)
+    res = estimate_pose(p2, p3, CAM, opt)
     assert res.success
     dt, dr = pose_error(res.cam_from_world, T_cw)
     assert dt < 0.01 and dr < 0.1
@@ -125,6 +127,10 @@ def test_prosac_finds_a_pose_among_few_inliers_sorted_first():
     assert prosac.success and prosac.num_inliers >= 0.95 * good.sum()
     dt, dr = pose_error(prosac.cam_from_world, T_cw)
     assert dt < 0.01 and dr < 0.1
+    no_lo = PnPOptions(backend="usac_prosac", local_optimization=False, **opts)
+    fast = estimate_pose(p2, p3, CAM, no_lo)
+    assert fast.success and fast.num_inliers >= 0.95 * good.sum()
+    assert pose_error(fast.cam_from_world, T_cw)[0] < 0.01
     magsac = estimate_pose(p2, p3, CAM, PnPOptions(backend="usac_magsac", **opts))
     assert not magsac.success or magsac.num_inliers < 0.5 * good.sum()
 

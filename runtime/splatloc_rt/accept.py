@@ -27,8 +27,8 @@ calibration data the test sets never see (``python -m splatloc_eval.rejection fi
 README "Rejection"): the estimated probability that the pose is within 5 cm / 5 deg.
 A pose is accepted when the floor holds, it is not ambiguous and ``confidence >=
 min_confidence``. Cost: one extra RANSAC on the unexplained matches (capped at
-``second_iterations``; only for poses that pass the floor) plus O(matches + visible
-landmarks) numpy.
+``second_iterations``, no local optimisation; only for poses that pass the floor)
+plus O(matches + visible landmarks) numpy.
 """
 
 from __future__ import annotations
@@ -91,7 +91,10 @@ class AcceptConfig:
     ambiguity_angle_deg: float = 10.0
     """Rotation beyond which the second pose is another view."""
     second_iterations: int = 300
-    """RANSAC iterations of the second hypothesis."""
+    """RANSAC iterations of the second hypothesis. It runs without USAC's local
+    optimisation (``PnPOptions.local_optimization``), half of its time: on the
+    room's test and viewpoint splits every accept/reject, pose and inlier count
+    stayed the same, confidences moved by at most 0.024."""
     grid: tuple[int, int] = (8, 6)
     """Cells (columns, rows) of the coverage grid."""
     nearest_keyframes: int = 3
@@ -259,7 +262,11 @@ def assess(
                 p2[out],
                 p3[out],
                 camera,
-                replace(pnp_options, iterations=cfg.second_iterations),
+                replace(
+                    pnp_options,
+                    iterations=cfg.second_iterations,
+                    local_optimization=False,
+                ),
             )
             if b.success:
                 dist, ang = _pose_gap(T, b.cam_from_world)

@@ -23,6 +23,11 @@ _FLAGS = {
     "usac_prosac": cv2.USAC_PROSAC,
     "ransac_p3p": cv2.SOLVEPNP_P3P,
 }
+_USAC = {
+    "usac_magsac": (cv2.SAMPLING_UNIFORM, cv2.SCORE_METHOD_MAGSAC),
+    "usac_prosac": (cv2.SAMPLING_PROSAC, cv2.SCORE_METHOD_MSAC),
+}
+"""(sampler, score) of the USAC backends, for ``local_optimization=False``."""
 
 
 @dataclass(frozen=True)
@@ -39,6 +44,10 @@ class PnPOptions:
     """Minimal-solver loop: OpenCV USAC with MAGSAC++ scoring, USAC with PROSAC
     sampling (correspondences must come best first: it draws from the top ones
     before the rest), or classic RANSAC with P3P."""
+    local_optimization: bool = True
+    """USAC's local optimisation of each new best model (USAC backends; False:
+    OpenCV's ``UsacParams`` with the same sampler and score and no LO). LO is
+    half of a USAC call's time; the LM ``refine`` below runs either way."""
     refine: bool = True
     """Levenberg-Marquardt refinement on the inliers, then inliers re-selected."""
     seed: int = 0
@@ -111,18 +120,8 @@ def estimate_pose(
         return _failure(n)
     K = camera.K
     cv2.setRNGSeed(opt.seed)
-    flags = _FLAGS[opt.backend]
     try:
-        ok, rvec, tvec, inl = cv2.solvePnPRansac(
-            p3,
-            p2,
-            K,
-            None,
-            iterationsCount=opt.iterations,
-            reprojectionError=opt.threshold_px,
-            confidence=opt.confidence,
-            flags=flags,
-        )
+        ok, rvec, tvec, inl = _ransac(p3, p2, K, opt)
     except cv2.error:
         # degenerate samples (e.g. all points collinear) make OpenCV throw
         return _failure(n)
@@ -146,6 +145,29 @@ def estimate_pose(
     if mask.sum() < 4:
         return _failure(n)
     return PnPResult(True, T, mask, int(mask.sum()), float(err[mask].mean()))
+
+
+def _ransac(p3: np.ndarray, p2: np.ndarray, K: np.ndarray, opt: PnPOptions):
+    """OpenCV's RANSAC PnP as ``opt`` says: (ok, rvec, tvec, inlier indices)."""
+    if opt.local_optimization or opt.backend not in _USAC:
+        return cv2.solvePnPRansac(
+            p3,
+            p2,
+            K,
+            None,
+            iterationsCount=opt.iterations,
+            reprojectionError=opt.threshold_px,
+            confidence=opt.confidence,
+            flags=_FLAGS[opt.backend],
+        )
+    params = cv2.UsacParams()
+    params.sampler, params.score = _USAC[opt.backend]
+    params.loMethod = cv2.LOCAL_OPTIM_NULL
+    params.threshold = opt.threshold_px
+    params.confidence = opt.confidence
+    params.maxIterations = opt.iterations
+    ok, _, rvec, tvec, inl = cv2.solvePnPRansac(p3, p2, K, None, params=params)
+    return ok, rvec, tvec, inl
 
 
 def rejection_reason(
