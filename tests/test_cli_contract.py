@@ -118,6 +118,13 @@ def test_bench_empty_data_folder(e2e_map, tmp_path):
     _one_line_error(out, "splatloc-bench", str(empty))
 
 
+def test_bench_against_is_not_a_checkout(e2e_map, e2e_scene, tmp_path):
+    out = _run(
+        "splatloc-bench", str(e2e_map), str(e2e_scene.root), "--against", str(tmp_path)
+    )
+    _one_line_error(out, "splatloc-bench", "not a checkout")
+
+
 def test_eval_map_is_a_folder(tmp_path, e2e_scene):
     out = _run("splatloc-eval", str(tmp_path), str(e2e_scene.root))
     _one_line_error(out, "splatloc-eval", "is a folder")

@@ -7,12 +7,20 @@ setting, round-robin over the settings of the keypoint sweep so that machine loa
 hits all settings alike; median / p90 / p99 per stage and end to end; peak resident
 memory of this process, which never imports torch (checked). Writes ``frames.jsonl``,
 ``summary.json``, ``report.md`` and ``latency_accuracy.png`` under ``--out``.
+
+``--against DIR`` times another checkout's runtime side by side (``git worktree add
+DIR main``): a child process imports ``splatloc_rt`` from ``DIR/runtime`` and
+localizes each frame in lockstep with this one, the two taking turns at going first,
+so that machine load hits both alike; the report compares per-stage percentiles, the
+stages after extraction as a share of extraction, accuracy and how many poses moved.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -35,7 +43,20 @@ from splatloc_train.workspace import write_json
 
 from .metrics import summarize
 
-STAGES = ("extract", "retrieve", "cull", "decode", "match", "pnp", "guided", "total")
+STAGES = (
+    "extract",
+    "retrieve",
+    "cull",
+    "decode",
+    "match",
+    "pnp",
+    "guided",
+    "accept",
+    "after_extract",
+    "total",
+)
+"""Stages reported; ``after_extract`` is ``total`` less ``extract`` (issue 15's
+budget for the stages after extraction is a share of extraction)."""
 
 
 def percentiles(values: list[float]) -> dict[str, float]:
@@ -45,6 +66,87 @@ def percentiles(values: list[float]) -> dict[str, float]:
         "p90": float(np.percentile(v, 90)),
         "p99": float(np.percentile(v, 99)),
         "n": len(v),
+    }
+
+
+def with_after_extract(timings: dict[str, float]) -> dict[str, float]:
+    return {**timings, "after_extract": timings["total"] - timings.get("extract", 0)}
+
+
+def serve(map_path: Path, data: Path, split: str, threads: int) -> int:
+    """The child of ``--against``: says which runtime it imported, then localizes
+    the frames named on stdin (``index max_keypoints``), one JSON line each; only
+    the public runtime API, so that older checkouts serve too."""
+    import splatloc_rt
+
+    seq = open_dataset(data)[split]
+    print(json.dumps({"runtime": str(Path(splatloc_rt.__file__).parent)}), flush=True)
+    locs: dict[int, Localizer] = {}
+    for line in sys.stdin:
+        i, k = (int(x) for x in line.split())
+        if k not in locs:
+            opts = LocalizerOptions(threads=threads, max_keypoints=k)
+            locs[k] = Localizer.from_file(map_path, opts)
+        f = seq[i]
+        res = locs[k].localize(f.rgb, f.camera)
+        out = {
+            "success": res.success,
+            "cam_from_world": res.cam_from_world.tolist(),
+            "num_inliers": res.num_inliers,
+            "timings_ms": res.timings_ms,
+        }
+        print(json.dumps(out), flush=True)
+    return 0
+
+
+class Against:
+    """Another checkout's runtime in a child process (:func:`serve`), one frame
+    at a time."""
+
+    def __init__(self, root: Path, map_path: Path, data: Path, split: str, threads):
+        runtime = (root / "runtime").resolve()
+        if not (runtime / "splatloc_rt").is_dir():
+            raise ValueError(f"--against {root}: no runtime/splatloc_rt in it")
+        env = {**os.environ, "PYTHONPATH": str(runtime)}
+        cmd = [sys.executable, "-m", "splatloc_eval.bench_localize", str(map_path)]
+        cmd += [str(data), "--split", split, "--threads", str(threads), "--serve"]
+        self._proc = subprocess.Popen(
+            cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env
+        )
+        got = Path(self._reply()["runtime"]).resolve()
+        if got != runtime / "splatloc_rt":
+            self.close()
+            raise RuntimeError(f"--against child imported {got}, not {runtime}")
+
+    def _reply(self) -> dict:
+        line = self._proc.stdout.readline()
+        if not line:
+            raise RuntimeError("the --against child exited (see its stderr)")
+        return json.loads(line)
+
+    def localize(self, index: int, max_keypoints: int) -> dict:
+        self._proc.stdin.write(f"{index} {max_keypoints}\n")
+        self._proc.stdin.flush()
+        return self._reply()
+
+    def close(self) -> None:
+        self._proc.stdin.close()
+        self._proc.wait()
+
+
+def record(f, k: int, gt, success: bool, T: np.ndarray, inliers: int, timings):
+    dt, dr = (float("inf"),) * 2
+    if success and gt is not None:
+        dt, dr = (float(x) for x in pose_error(T, gt))
+    return {
+        "frame": f.name,
+        "max_keypoints": k,
+        "success": success,
+        "t_err_m": dt,
+        "r_err_deg": dr,
+        "num_inliers": inliers,
+        "timings_ms": with_after_extract(timings),
+        "cam_from_world": np.asarray(T).tolist(),
     }
 
 
@@ -74,6 +176,7 @@ def run(
     warmup: int = 3,
     keypoints: tuple[int, ...] = (256, 512, 1024),
     threads: int = 2,
+    against: Path | None = None,
 ) -> dict:
     seq = open_dataset(data)[split]
     idx = (
@@ -90,30 +193,36 @@ def run(
         )
         for k in keypoints
     }
+    other = Against(against, map_path, data, split, threads) if against else None
     for _ in range(warmup):
-        for loc in locs.values():
+        for k, loc in locs.items():
             f = seq[int(idx[0])]
             loc.localize(f.rgb, f.camera)
+            if other:
+                other.localize(int(idx[0]), k)
     records = []
-    for i in idx:
+    for n, i in enumerate(idx):
         f = seq[int(i)]
         gt = invert_pose(f.T_wc) if f.valid else None
-        for k, loc in locs.items():  # round-robin over the settings
+        for m, (k, loc) in enumerate(locs.items()):  # round-robin over the settings
+            first = other is not None and (n + m) % 2 == 1  # taking turns
+            r = other.localize(int(i), k) if first else None
             res = loc.localize(f.rgb, f.camera)
-            dt, dr = (float("inf"),) * 2
-            if res.success and gt is not None:
-                dt, dr = (float(x) for x in pose_error(res.cam_from_world, gt))
+            if other and not first:
+                r = other.localize(int(i), k)
             records.append(
-                {
-                    "frame": f.name,
-                    "max_keypoints": k,
-                    "success": res.success,
-                    "t_err_m": dt,
-                    "r_err_deg": dr,
-                    "num_inliers": res.num_inliers,
-                    "timings_ms": res.timings_ms,
-                }
-            )
+                record(
+                    f, k, gt, res.success, res.cam_from_world, res.num_inliers,
+                    res.timings_ms,
+                )
+            )  # fmt: skip
+            if r is not None:
+                records[-1]["against"] = record(
+                    f, k, gt, r["success"], np.array(r["cam_from_world"]),
+                    r["num_inliers"], r["timings_ms"],
+                )  # fmt: skip
+    if other:
+        other.close()
     mem = {name: loc.memory_report() for name, loc in locs.items()}
     for loc in locs.values():
         loc.close()
@@ -134,21 +243,52 @@ def run(
     }
     for k in keypoints:
         rs = [r for r in records if r["max_keypoints"] == k]
-        acc = summarize(
-            np.array([r["t_err_m"] for r in rs]), np.array([r["r_err_deg"] for r in rs])
-        )
-        lat = {
-            s: percentiles([r["timings_ms"][s] for r in rs if s in r["timings_ms"]])
-            for s in STAGES
-            if any(s in r["timings_ms"] for r in rs)
-        }
-        summary["settings"][str(k)] = {"accuracy": acc, "latency_ms": lat}
+        summary["settings"][str(k)] = setting_summary(rs)
+        if against:
+            summary.setdefault("against", {"checkout": str(against)})
+            summary["against"][str(k)] = {
+                **setting_summary([r["against"] for r in rs]),
+                "poses_moved": poses_moved(rs),
+            }
     out.mkdir(parents=True, exist_ok=True)
     (out / "frames.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     write_json(out / "summary.json", summary)
     (out / "report.md").write_text(report_markdown(summary))
     plot_latency_accuracy(summary, out / "latency_accuracy.png")
     return summary
+
+
+def setting_summary(rs: list[dict]) -> dict:
+    """Accuracy and per-stage latency percentiles of one setting's records."""
+    acc = summarize(
+        np.array([r["t_err_m"] for r in rs]), np.array([r["r_err_deg"] for r in rs])
+    )
+    acc["wrong_accepted"] = sum(
+        r["success"] and not (r["t_err_m"] < 0.05 and r["r_err_deg"] < 5) for r in rs
+    )
+    lat = {
+        s: percentiles([r["timings_ms"][s] for r in rs if s in r["timings_ms"]])
+        for s in STAGES
+        if any(s in r["timings_ms"] for r in rs)
+    }
+    return {"accuracy": acc, "latency_ms": lat}
+
+
+def poses_moved(rs: list[dict]) -> dict:
+    """Frames whose accept/reject differs between the two runtimes, and the
+    largest change of an accepted pose (translation m, rotation deg)."""
+    both = [r for r in rs if r["success"] and r["against"]["success"]]
+    gaps = [
+        pose_error(
+            np.array(r["cam_from_world"]), np.array(r["against"]["cam_from_world"])
+        )
+        for r in both
+    ]
+    return {
+        "verdict_differs": sum(r["success"] != r["against"]["success"] for r in rs),
+        "max_t_m": float(max((g[0] for g in gaps), default=0.0)),
+        "max_r_deg": float(max((g[1] for g in gaps), default=0.0)),
+    }
 
 
 def probe_memory(map_path: Path, data: Path, split: str, frames: int, arena: bool):
@@ -242,8 +382,63 @@ def report_markdown(s: dict) -> str:
             f"| {'on' if m['memory_arena'] else 'off'} | {m['steady_mb']:.0f} | "
             f"{m['peak_mb']:.0f} | {m['median_ms']:.0f} |"
         )
+    if "against" in s:
+        lines += against_markdown(s)
     lines += ["", "![latency vs accuracy](latency_accuracy.png)", ""]
     return "\n".join(lines)
+
+
+def _share(latency: dict) -> str:
+    """Median of the stages after extraction over median extraction."""
+    ratio = latency["after_extract"]["median"] / latency["extract"]["median"]
+    return f"{100 * ratio:.1f} %"
+
+
+def against_markdown(s: dict) -> list[str]:
+    """The ``--against`` tables: latency per stage, then accuracy, both runtimes."""
+    lines = [
+        "",
+        f"## Side by side with `{s['against']['checkout']}`",
+        "",
+        "Same frames in lockstep, the two processes taking turns at going first. "
+        "ms as median / p90 / p99.",
+        "",
+        "| max keypoints | stage | this | against |",
+        "|---|---|---|---|",
+    ]
+    for k, v in s["settings"].items():
+        theirs = s["against"][k]["latency_ms"]
+        for stage, p in v["latency_ms"].items():
+            q = theirs.get(stage)
+            cells = [
+                f"{x['median']:.1f} / {x['p90']:.1f} / {x['p99']:.1f}" if x else "-"
+                for x in (p, q)
+            ]
+            lines.append(f"| {k} | {stage} | {cells[0]} | {cells[1]} |")
+        lines.append(
+            f"| {k} | after extraction / extraction | {_share(v['latency_ms'])} | "
+            f"{_share(theirs)} |"
+        )
+    lines += [
+        "",
+        "| max keypoints | runtime | median cm | 1cm/1deg | 5cm/5deg | wrong accepted "
+        "| verdicts differing | largest pose change |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for k, v in s["settings"].items():
+        moved = s["against"][k]["poses_moved"]
+        for name, a in (
+            ("this", v["accuracy"]),
+            ("against", s["against"][k]["accuracy"]),
+        ):
+            lines.append(
+                f"| {k} | {name} | {a['median_t_cm']:.3f} | "
+                f"{100 * a['recall_1cm_1deg']:.1f}% | "
+                f"{100 * a['recall_5cm_5deg']:.1f}% | {a['wrong_accepted']} | "
+                f"{moved['verdict_differs']} | "
+                f"{100 * moved['max_t_m']:.3f} cm / {moved['max_r_deg']:.4f} deg |"
+            )
+    return lines
 
 
 def plot_latency_accuracy(s: dict, path: Path) -> None:
@@ -313,11 +508,23 @@ def main(argv: list[str] | None = None) -> int:
         help="folder for report.md, summary JSON and the latency plot",
     )
     p.add_argument(
+        "--against",
+        type=Path,
+        default=None,
+        help="another checkout of this repository (git worktree add DIR main) whose "
+        "runtime localizes the same frames side by side, in a child process",
+    )
+    p.add_argument(
         "--probe-arena", type=int, choices=[0, 1], default=None, help=argparse.SUPPRESS
     )  # internal: one memory probe, JSON out
+    p.add_argument(
+        "--serve", action="store_true", help=argparse.SUPPRESS
+    )  # internal: the child of --against
     add_common_arguments(p)
     a = p.parse_args(argv)
     setup_logging(a)
+    if a.serve:
+        return serve(a.map, a.data, a.split, a.threads)
     if a.probe_arena is not None:  # before any check: the probe measures memory
         print(
             json.dumps(
@@ -330,6 +537,8 @@ def main(argv: list[str] | None = None) -> int:
         return fail("splatloc-bench", bad)
     if a.out.exists() and not a.out.is_dir():
         return fail("splatloc-bench", f"--out {a.out} is a file; name a folder")
+    if a.against and not (a.against / "runtime" / "splatloc_rt").is_dir():
+        return fail("splatloc-bench", f"--against {a.against}: not a checkout")
     try:
         MapFile.open(a.map).close()
     except (MapFormatError, OSError) as e:
@@ -349,6 +558,7 @@ def main(argv: list[str] | None = None) -> int:
         warmup=a.warmup,
         keypoints=tuple(a.keypoints),
         threads=a.threads,
+        against=a.against,
     )
     top = s["settings"][str(max(a.keypoints))]["latency_ms"]
     print(

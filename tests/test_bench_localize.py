@@ -1,0 +1,25 @@
+"""splatloc-bench --against: another checkout's runtime timed side by side (run as
+the CLI: the benchmark asserts that its process never loads torch)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_against_this_checkout_agrees_with_itself(e2e_map, e2e_scene, tmp_path):
+    cmd = [sys.executable, "-m", "splatloc_eval.bench_localize", str(e2e_map)]
+    cmd += [str(e2e_scene.root), "--frames", "2", "--warmup", "0"]
+    cmd += ["--keypoints", "256", "--against", str(REPO), "--out", str(tmp_path)]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    theirs = s["against"]["256"]
+    assert theirs["latency_ms"]["after_extract"]["n"] == 2
+    assert theirs["poses_moved"]["verdict_differs"] == 0
+    assert theirs["poses_moved"]["max_t_m"] == 0.0
+    assert theirs["accuracy"] == s["settings"]["256"]["accuracy"]
+    report = (tmp_path / "report.md").read_text()
+    assert "after extraction / extraction" in report and str(REPO) in report
