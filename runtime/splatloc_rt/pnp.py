@@ -94,6 +94,14 @@ def reprojection_errors(
     return np.where(z > 0, err, np.inf)
 
 
+def _pose_and_errors(rvec, tvec, p2, p3, camera) -> tuple[np.ndarray, np.ndarray]:
+    """4x4 pose of OpenCV's (rvec, tvec) and its reprojection errors, computed
+    once per pose (the final inliers reuse the last refinement's)."""
+    R, _ = cv2.Rodrigues(rvec)
+    T = make_pose(R, tvec.ravel())
+    return T, reprojection_errors(T, p2, p3, camera)
+
+
 def _failure(n: int) -> PnPResult:
     return PnPResult(False, np.eye(4), np.zeros(n, bool))
 
@@ -129,18 +137,16 @@ def estimate_pose(
         return _failure(n)
     mask = np.zeros(n, bool)
     mask[inl.ravel()] = True
-    if opt.refine:
+    if not opt.refine:
+        T, err = _pose_and_errors(rvec, tvec, p2, p3, camera)
+    else:
         for _ in range(2):  # refine, re-select inliers with the better pose, refine
             rvec, tvec = cv2.solvePnPRefineLM(p3[mask], p2[mask], K, None, rvec, tvec)
-            R, _ = cv2.Rodrigues(rvec)
-            T = make_pose(R, tvec.ravel())
-            new = reprojection_errors(T, p2, p3, camera) < opt.threshold_px
+            T, err = _pose_and_errors(rvec, tvec, p2, p3, camera)
+            new = err < opt.threshold_px
             if new.sum() < 4:
                 break
             mask = new
-    R, _ = cv2.Rodrigues(rvec)
-    T = make_pose(R, tvec.ravel())
-    err = reprojection_errors(T, p2, p3, camera)
     mask &= err < opt.threshold_px
     if mask.sum() < 4:
         return _failure(n)
