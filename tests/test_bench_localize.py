@@ -22,4 +22,4 @@ def test_against_this_checkout_agrees_with_itself(e2e_map, e2e_scene, tmp_path):
     assert theirs["poses_moved"]["max_t_m"] == 0.0
     assert theirs["accuracy"] == s["settings"]["256"]["accuracy"]
     report = (tmp_path / "report.md").read_text()
-    assert "after extraction / extraction" in report and str(REPO) in report
+    assert "after extraction / extraction" in report and f"{REPO.name} @ " in report

@@ -245,7 +245,7 @@ def run(
         rs = [r for r in records if r["max_keypoints"] == k]
         summary["settings"][str(k)] = setting_summary(rs)
         if against:
-            summary.setdefault("against", {"checkout": str(against)})
+            summary.setdefault("against", {"checkout": checkout_name(against)})
             summary["against"][str(k)] = {
                 **setting_summary([r["against"] for r in rs]),
                 "poses_moved": poses_moved(rs),
@@ -256,6 +256,16 @@ def run(
     (out / "report.md").write_text(report_markdown(summary))
     plot_latency_accuracy(summary, out / "latency_accuracy.png")
     return summary
+
+
+def checkout_name(root: Path) -> str:
+    """``folder @ commit`` of a checkout (no machine path in reports)."""
+    head = subprocess.run(
+        ["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    return f"{root.resolve().name} @ {head or 'unknown commit'}"
 
 
 def setting_summary(rs: list[dict]) -> dict:
