@@ -337,7 +337,8 @@ class Localizer:
         self.map_budgets = b
         """The map's suggested budgets (informational; options decide)."""
         self._codebook = np.asarray(map_file.retrieval.codebook, np.float32)
-        self._global = np.asarray(map_file.keyframes.global_descriptors)
+        # fp32 once, not per query (rank converts fp16 storage each call)
+        self._global = np.asarray(map_file.keyframes.global_descriptors, np.float32)
         self._scale = 1.0  # budget scale on keypoints and candidates
         self._prior: tuple[np.ndarray, float] | None = None
         self._last_ts: float | None = None
