@@ -109,10 +109,12 @@ def synthetic_scene(n=300, outliers=0.5, noise_px=0.5, seed=2):
     return obs, pw, T_cw, ~bad
 
 
+@pytest.mark.parametrize("lo", [True, False])
 @pytest.mark.parametrize("backend", ["usac_magsac", "usac_prosac", "ransac_p3p"])
-def test_pnp_recovers_pose_with_half_outliers(backend):
+def test_pnp_recovers_pose_with_half_outliers(backend, lo):
     p2, p3, T_cw, good = synthetic_scene()
-    res = estimate_pose(p2, p3, CAM, PnPOptions(backend=backend, threshold_px=3))
+    opt = PnPOptions(backend=backend, threshold_px=3, local_optimization=lo)
+    res = estimate_pose(p2, p3, CAM, opt)
     assert res.success
     dt, dr = pose_error(res.cam_from_world, T_cw)
     assert dt < 0.01 and dr < 0.1
@@ -133,6 +135,10 @@ def test_prosac_finds_a_pose_among_few_inliers_sorted_first():
     assert prosac.success and prosac.num_inliers >= 0.95 * good.sum()
     dt, dr = pose_error(prosac.cam_from_world, T_cw)
     assert dt < 0.01 and dr < 0.1
+    no_lo = PnPOptions(backend="usac_prosac", local_optimization=False, **opts)
+    fast = estimate_pose(p2, p3, CAM, no_lo)
+    assert fast.success and fast.num_inliers >= 0.95 * good.sum()
+    assert pose_error(fast.cam_from_world, T_cw)[0] < 0.01
     magsac = estimate_pose(p2, p3, CAM, PnPOptions(backend="usac_magsac", **opts))
     assert not magsac.success or magsac.num_inliers < 0.5 * good.sum()
 
@@ -182,3 +188,50 @@ def test_guided_matching_picks_the_best_nearby_landmark():
         q2, np.array([[12, 10], [12, 11]], np.float32), lm, luv, radius_px=5.0
     )
     assert qi.tolist() == [0] and li.tolist() == [1]
+
+
+def _pairs_dense(a, b, radius):
+    """The dense test pairs_within replaced: every pair, float32, behind = 1e9."""
+    b = np.where(np.isfinite(b), b, np.float32(1e9))
+    dx = a[:, 0, None] - b[None, :, 0]
+    dy = a[:, 1, None] - b[None, :, 1]
+    return np.nonzero(dx * dx + dy * dy <= np.float32(radius * radius))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_pairs_within_equals_the_dense_test(seed):
+    from splatloc_rt.match import pairs_within
+
+    rng = np.random.default_rng(seed)
+    radius = [6.0, 0.5, 40.0, 6.0, 3.0, 1e-3][seed]
+    a = rng.uniform(-20, 660, (300, 2)).astype(np.float32)
+    b = rng.uniform(-50, 700, (900, 2)).astype(np.float32)
+    # pairs exactly at, just inside and just outside the radius; shared points
+    b[:100] = a[:100] + np.float32(radius) * rng.choice([-1, 1], (100, 1)) * [1, 0]
+    b[100:200] = np.nextafter(b[:100], np.float32(1e9))
+    b[200:220] = a[200:220]
+    b[220:240] = np.nan
+    b[240:250] = [1e9, 1e9]
+    b[250:255] = np.inf
+    a[290:] = np.nan
+    want = _pairs_dense(a, b, radius)
+    got = pairs_within(a, b, radius)
+    assert len(want[0]) > 60  # the test has pairs to get wrong
+    for w, g in zip(want, got, strict=True):
+        np.testing.assert_array_equal(g, w)
+        assert g.dtype == np.int64
+
+
+def test_pairs_within_clustered_and_degenerate():
+    from splatloc_rt.match import pairs_within
+
+    rng = np.random.default_rng(9)
+    a = np.repeat(rng.uniform(0, 10, (3, 2)), 50, 0).astype(np.float32)
+    b = (a[::2] + rng.normal(0, 2, (75, 2))).astype(np.float32)
+    for r in (0.0, 2.0, 1e4):
+        for w, g in zip(_pairs_dense(a, b, r), pairs_within(a, b, r), strict=True):
+            np.testing.assert_array_equal(g, w)
+    one = np.zeros((1, 2), np.float32)
+    assert [x.tolist() for x in pairs_within(one, one, 0.0)] == [[0], [0]]
+    assert [len(x) for x in pairs_within(one[:0], one, 5.0)] == [0, 0]
+    assert [len(x) for x in pairs_within(one, one[:0], 5.0)] == [0, 0]
