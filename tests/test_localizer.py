@@ -10,7 +10,7 @@ import pytest
 
 from splatloc_rt.camera import Camera
 from splatloc_rt.geometry import invert_pose, pose_error
-from splatloc_rt.localizer import Localizer, LocalizerOptions
+from splatloc_rt.localizer import STAGES, Localizer, LocalizerOptions
 
 
 @pytest.fixture(scope="module")
@@ -66,6 +66,7 @@ def test_guided_rematching_only_refines_an_acceptable_pose(e2e_map, e2e_scene):
     with Localizer.from_file(e2e_map) as loc:
         res = loc.localize(f.rgb, f.camera)
     assert res.success and "guided" in res.timings_ms
+    assert list(res.timings_ms) == [*STAGES, "total"]  # what evaluators report
     opts = LocalizerOptions(min_inliers=res.num_inliers + 10_000)
     with Localizer.from_file(e2e_map, opts) as loc:
         plain = loc.localize(f.rgb, f.camera)

@@ -35,6 +35,7 @@ from splatloc_rt.cli_support import (
     setup_logging,
 )
 from splatloc_rt.geometry import invert_pose, pose_error
+from splatloc_rt.localizer import STAGES as LOCALIZER_STAGES
 from splatloc_rt.localizer import Localizer, LocalizerOptions
 from splatloc_rt.mapfile import MapFile, MapFormatError
 from splatloc_rt.memory import peak_resident_bytes, resident_bytes
@@ -43,18 +44,7 @@ from splatloc_train.workspace import write_json
 
 from .metrics import summarize
 
-STAGES = (
-    "extract",
-    "retrieve",
-    "cull",
-    "decode",
-    "match",
-    "pnp",
-    "guided",
-    "accept",
-    "after_extract",
-    "total",
-)
+STAGES = (*LOCALIZER_STAGES, "after_extract", "total")
 """Stages reported; ``after_extract`` is ``total`` less ``extract`` (issue 15's
 budget for the stages after extraction is a share of extraction)."""
 

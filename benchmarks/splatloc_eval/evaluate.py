@@ -26,7 +26,7 @@ from splatloc_rt.cli_support import (
     setup_logging,
 )
 from splatloc_rt.geometry import invert_pose, pose_error
-from splatloc_rt.localizer import Localizer, LocalizerOptions
+from splatloc_rt.localizer import STAGES, Localizer, LocalizerOptions
 from splatloc_rt.mapfile import MapFile, MapFormatError
 from splatloc_rt.memory import peak_resident_bytes
 from splatloc_train.data import Sequence, open_dataset
@@ -98,17 +98,7 @@ def evaluate_sequence(
         np.array([r["t_err_m"] for r in scored]),
         np.array([r["r_err_deg"] for r in scored]),
     )
-    for stage in (
-        "extract",
-        "retrieve",
-        "cull",
-        "decode",
-        "match",
-        "pnp",
-        "guided",
-        "accept",
-        "total",
-    ):
+    for stage in (*STAGES, "total"):
         ms = [r["timings_ms"][stage] for r in records if stage in r["timings_ms"]]
         if ms:
             summary[f"median_ms_{stage}"] = float(np.median(ms))

@@ -272,6 +272,19 @@ def _flat(image: np.ndarray) -> bool:
     return float(image[::8, ::8].std()) < 1.0
 
 
+STAGES: tuple[str, ...] = (
+    "extract",
+    "retrieve",
+    "cull",
+    "decode",
+    "match",
+    "pnp",
+    "guided",
+    "accept",
+)
+"""The stages ``LocalizeResult.timings_ms`` times, in pipeline order (plus "total")."""
+
+
 class _Timer:
     def __init__(self) -> None:
         self.ms: dict[str, float] = {}
