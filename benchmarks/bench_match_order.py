@@ -18,23 +18,20 @@ import argparse
 
 import numpy as np
 
-from splatloc_rt.cull import visible_from_keyframes
 from splatloc_rt.geometry import invert_pose
-from splatloc_rt.localizer import Localizer
+from splatloc_rt.localizer import Localizer, _Timer
 from splatloc_rt.match import match_descriptors
-from splatloc_rt.retrieval import rank, vlad
 from splatloc_train.data import open_dataset
 
 
 def right_matches(loc: Localizer, image, camera, T_wc, px: float, top: int) -> dict:
     """Counts of right matches of one frame's first round (see the module doc)."""
     img, cam = loc._prepare(image, camera)
+    n_kp, n_cand, _ = loc._budget()
     feats = loc._extractor(img)
-    kp, desc = feats.keypoints, feats.descriptors
+    kp, desc = feats.keypoints[:n_kp], feats.descriptors[:n_kp]
     o = loc.options
-    kf_ids, _ = rank(vlad(desc, loc._codebook), loc._global, o.retrieval_top_k)
-    kf = loc._map.keyframes
-    ids, _ = visible_from_keyframes(kf.visible_offsets, kf.visible_indices, kf_ids)
+    _, ids = loc._candidates(desc, cam, None, n_cand, _Timer())
     m = match_descriptors(
         desc,
         loc._descriptors(ids),

@@ -37,3 +37,12 @@ def e2e_map(e2e_workspace, tmp_path_factory):
     out = tmp_path_factory.mktemp("e2e") / "tiny.slmap"
     export_map(e2e_workspace[0], out, ExportConfig(descriptors="both"))
     return out
+
+
+@pytest.fixture(scope="module")
+def loc(e2e_map):
+    """A default Localizer on the e2e map, shared by a test module's tests."""
+    from splatloc_rt.localizer import Localizer
+
+    with Localizer.from_file(e2e_map) as loc:
+        yield loc

@@ -23,7 +23,7 @@ from splatloc_rt.accept import (
 )
 from splatloc_rt.camera import Camera
 from splatloc_rt.geometry import invert_pose, make_pose
-from splatloc_rt.localizer import Localizer, LocalizerOptions
+from splatloc_rt.localizer import LocalizerOptions
 from splatloc_rt.pnp import PnPOptions, estimate_pose
 
 CAM = Camera(320.0, 320.0, 319.5, 239.5, 640, 480)
@@ -241,12 +241,6 @@ def test_fit_weights_separates_labels():
     w = fit_weights(pos, neg)
     assert len(w) == len(FEATURES) + 1
     assert w[1 + FEATURES.index("coverage")] > 1.0
-
-
-@pytest.fixture(scope="module")
-def loc(e2e_map):
-    with Localizer.from_file(e2e_map) as loc:
-        yield loc
 
 
 def test_blank_and_noise_frames_are_rejected_with_a_reason(loc, e2e_scene):

@@ -13,12 +13,6 @@ from splatloc_rt.geometry import invert_pose, pose_error
 from splatloc_rt.localizer import STAGES, Localizer, LocalizerOptions
 
 
-@pytest.fixture(scope="module")
-def loc(e2e_map):
-    with Localizer.from_file(e2e_map) as loc:
-        yield loc
-
-
 def test_keyframes_localize_to_millimetres(loc, e2e_scene):
     # A mapping keyframe is seen exactly as the map saw it: a near-perfect pose.
     seq = e2e_scene.train

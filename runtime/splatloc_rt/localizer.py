@@ -623,26 +623,7 @@ class Localizer:
 
         if len(kp) < 4:
             return fail("too few keypoints: the image is textureless or blank")
-        retrieved: tuple[int, ...] = ()
-        with timer.stage("retrieve"):
-            if prior is None:
-                g = vlad(desc, self._codebook)
-                top, _ = rank(g, self._global, self.options.retrieval_top_k)
-                retrieved = tuple(int(i) for i in top)
-        with timer.stage("cull"):
-            if prior is None:
-                kf = self._map.keyframes
-                ids, seen_by = visible_from_keyframes(
-                    kf.visible_offsets, kf.visible_indices, np.array(retrieved)
-                )
-                prio = seen_by + self._saliency[ids] / (1.0 + self._saliency.max())
-            else:
-                mask = in_frustum(
-                    self._xyz, prior, cam, margin_px=self.options.video_margin_px
-                )
-                ids = np.flatnonzero(mask)
-                prio = self._saliency[ids]
-            ids = limit(ids, prio, n_cand) if len(ids) else ids
+        retrieved, ids = self._candidates(desc, cam, prior, n_cand, timer)
         if len(ids) < 4:
             return fail(
                 "no landmarks visible from the retrieved keyframes or the prior",
@@ -726,6 +707,38 @@ class Localizer:
             **common,
             **judged,
         )
+
+    def _candidates(
+        self,
+        desc: np.ndarray,
+        cam: Camera,
+        prior: np.ndarray | None,
+        n_cand: int,
+        timer: _Timer,
+    ) -> tuple[tuple[int, ...], np.ndarray]:
+        """(retrieved keyframes, candidate landmark ids): the landmarks the retrieved
+        keyframes see, or those in the prior pose's frustum, at most ``n_cand``."""
+        retrieved: tuple[int, ...] = ()
+        with timer.stage("retrieve"):
+            if prior is None:
+                g = vlad(desc, self._codebook)
+                top, _ = rank(g, self._global, self.options.retrieval_top_k)
+                retrieved = tuple(int(i) for i in top)
+        with timer.stage("cull"):
+            if prior is None:
+                kf = self._map.keyframes
+                ids, seen_by = visible_from_keyframes(
+                    kf.visible_offsets, kf.visible_indices, np.array(retrieved)
+                )
+                prio = seen_by + self._saliency[ids] / (1.0 + self._saliency.max())
+            else:
+                mask = in_frustum(
+                    self._xyz, prior, cam, margin_px=self.options.video_margin_px
+                )
+                ids = np.flatnonzero(mask)
+                prio = self._saliency[ids]
+            ids = limit(ids, prio, n_cand) if len(ids) else ids
+        return retrieved, ids
 
     def _guided(self, pnp, qi, li, kp, desc, lm_desc, ids, cam):
         """Re-match with the first pose's projections, re-estimate; keep the result
