@@ -4,7 +4,8 @@ PROSAC draws its samples from the top of the match list, so what matters on a ha
 frame is how many of the first K matches are right. For each frame this runs the
 localizer's own first round (extraction, retrieval, culling, nearest-neighbour
 matching) and counts, against the ground-truth pose, the right matches among all of
-them and among the first K by cosine and by margin. A match is right when its
+them and among the first K by cosine and by margin, beside the floor of a random
+order (K x right / matches, expected). A match is right when its
 keypoint lies within ``--px`` of its landmark's ground-truth projection and that
 landmark projects nearest to it (occlusion is not checked: the counts are an upper
 bound, the same for both orders).
@@ -62,14 +63,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--px", type=float, default=3.0, help="right-match radius")
     a = p.parse_args(argv)
     seq = open_dataset(a.data)[a.split]
-    print(f"| frame | matches | right | right in first {a.top}: similarity | margin |")
-    print("|---|---|---|---|---|")
+    print(
+        f"| frame | matches | right | right in first {a.top}: similarity | margin "
+        "| random order (expected) |"
+    )
+    print("|---|---|---|---|---|---|")
     with Localizer.from_file(a.map) as loc:
         for i in (int(x) for x in a.frames.split(",")):
             f = seq[i]
             c = right_matches(loc, f.rgb, f.camera, f.T_wc, a.px, a.top)
+            floor = a.top * c["right"] / max(c["matches"], 1)
             print(f"| {i} | {c['matches']} | {c['right']} | {c['similarity']} | "
-                  f"{c['margin']} |")  # fmt: skip
+                  f"{c['margin']} | {floor:.1f} |")  # fmt: skip
     return 0
 
 
