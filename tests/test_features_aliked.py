@@ -104,12 +104,12 @@ def test_unknown_variant():
 def test_extractor_descriptors_equal_dense_map_sampling(net):
     # The query path never builds the full map; it must still give the dense map's
     # descriptors (one space for map and query) and the same keypoints.
-    from splatloc_train.features.extractor import AlikedExtractor
+    from splatloc_train.features.extractor import TorchExtractor
     from splatloc_train.features.keypoints import KeypointConfig, select_keypoints
 
     g = torch.Generator().manual_seed(3)
     image = (torch.rand(90, 130, 3, generator=g) * 255).to(torch.uint8)
-    ex = AlikedExtractor(net, KeypointConfig(max_keypoints=300))
+    ex = TorchExtractor(net, KeypointConfig(max_keypoints=300))
     with torch.inference_mode():
         kpts, scores, desc = ex(image)
         dense, score = ex.dense(image)

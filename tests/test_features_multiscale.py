@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from splatloc_train.features.extractor import AlikedExtractor
+from splatloc_train.features.extractor import TorchExtractor
 from splatloc_train.features.keypoints import KeypointConfig
 
 
@@ -20,11 +20,11 @@ def image():
 
 def test_half_level_is_the_pooled_image_mapped_back(image):
     cfg = KeypointConfig(max_keypoints=100)
-    half = AlikedExtractor.pretrained("aliked-n16", cfg, scales=(0.5,)).extract(image)
+    half = TorchExtractor.pretrained("aliked-n16", cfg, scales=(0.5,)).extract(image)
     pooled = torch.nn.functional.avg_pool2d(
         torch.from_numpy(image).permute(2, 0, 1)[None].float(), 2
     )[0].permute(1, 2, 0)
-    plain = AlikedExtractor.pretrained("aliked-n16", KeypointConfig(max_keypoints=50))
+    plain = TorchExtractor.pretrained("aliked-n16", KeypointConfig(max_keypoints=50))
     with torch.inference_mode():
         # feed the pooled float image through the single-level path
         enc = plain.net.encode(pooled.permute(2, 0, 1)[None] / 255.0)
@@ -41,7 +41,7 @@ def test_pyramid_onnx_equals_torch(image):
     from splatloc_rt.extract import Extractor
 
     cfg = KeypointConfig(max_keypoints=200)
-    torch_ex = AlikedExtractor.pretrained("aliked-t16", cfg, scales=(1.0, 0.5))
+    torch_ex = TorchExtractor.pretrained("aliked-t16", cfg, scales=(1.0, 0.5))
     assert torch_ex.max_keypoints == 300
     graph = export_extractor(
         "aliked-t16", width=160, height=120, max_keypoints=200, scales=(1.0, 0.5)
@@ -57,4 +57,4 @@ def test_pyramid_onnx_equals_torch(image):
 
 def test_bad_scales_are_explained():
     with pytest.raises(ValueError, match="scales must be distinct"):
-        AlikedExtractor.pretrained("aliked-t16", scales=(1.0, 0.3))
+        TorchExtractor.pretrained("aliked-t16", scales=(1.0, 0.3))

@@ -15,12 +15,14 @@ import skimage.data
 
 from splatloc_rt.extract import Extractor, Features
 from splatloc_train.features import weights as W
+from splatloc_train.features.networks import network
 
-# (name, width, height, max_keypoints, score_threshold): t16 at a size that is not a
-# multiple of 32 with a threshold that leaves fewer than K keypoints.
+# (name, width, height, max_keypoints, score_threshold): t16 and XFeat at a size that
+# is not a multiple of 32 with a threshold that leaves fewer than K keypoints.
 CASES = {
     "n16": ("aliked-n16", 320, 240, 512, 0.0),
     "t16": ("aliked-t16", 250, 190, 400, 0.2),
+    "xfeat": ("xfeat", 250, 190, 400, 0.12),
 }
 
 
@@ -51,13 +53,13 @@ def exported(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def torch_features():
-    from splatloc_train.features.extractor import AlikedExtractor
+    from splatloc_train.features.extractor import TorchExtractor
     from splatloc_train.features.keypoints import KeypointConfig
 
     out = {}
     for key, (name, w, h, k, th) in CASES.items():
         cfg = KeypointConfig(max_keypoints=k, score_threshold=th)
-        out[key] = AlikedExtractor.pretrained(name, cfg).extract(_image(w, h))
+        out[key] = TorchExtractor.pretrained(name, cfg).extract(_image(w, h))
     return out
 
 
@@ -105,7 +107,10 @@ def test_graph_contract(exported, key):
     assert (meta["width"], meta["height"]) == (str(w), str(h))
     assert "uint8" in meta["input"] and "RGB" in meta["input"]
     assert json.loads(meta["keypoint_config"])["max_keypoints"] == k
-    assert "BSD-3-Clause" in meta["license"]
+    assert meta["license"] == network(name).licence
+    assert ("BSD-3-Clause" if name.startswith("aliked") else "Apache-2.0") in meta[
+        "license"
+    ]
     (inp,) = model.graph.input
     assert inp.name == "image"
     assert inp.type.tensor_type.elem_type == onnx.TensorProto.UINT8

@@ -1,8 +1,9 @@
 """Export the feature extractor to one self-contained ONNX graph for the device.
 
-Image in, keypoints out: the graph contains ALIKED, NMS, border removal, threshold,
-top-K, sub-pixel refinement and descriptor sampling (the exact torch code of
-:class:`splatloc_train.features.extractor.AlikedExtractor`), so the device never holds
+Image in, keypoints out: the graph contains the network (ALIKED or XFeat), NMS,
+border removal, threshold, top-K, sub-pixel refinement and descriptor sampling (the
+exact torch code of
+:class:`splatloc_train.features.extractor.TorchExtractor`), so the device never holds
 a dense map (a 128-d float map of a 640x480 image is 157 MB). One graph per image size:
 the size is fixed, which lets the exporter fold every shape computation.
 """
@@ -17,12 +18,6 @@ import numpy as np
 from splatloc_rt.extract import INPUT_NAME, OUTPUT_NAMES
 
 from .onnx_export import export_module
-
-LICENSE_NOTICE = (
-    "ALIKED weights: BSD-3-Clause, Copyright (c) 2022, Zhao Xiaoming; "
-    "see LICENSES/ALIKED-BSD-3.txt"
-)
-"""Carried in every exported graph, as the weights' licence requires."""
 
 
 def export_extractor(
@@ -39,13 +34,14 @@ def export_extractor(
     """Serialised ONNX extractor graph for ``width`` x ``height`` uint8 RGB images.
 
     Args:
-        name: ``"aliked-n16"`` (128-d) or ``"aliked-t16"`` (64-d).
+        name: ``"aliked-n16"`` (128-d), ``"aliked-t16"`` or ``"xfeat"`` (64-d);
+            see :mod:`splatloc_train.features.networks`.
         width, height: the fixed input size in pixels.
         max_keypoints, score_threshold, nms_radius: see
             :class:`splatloc_train.features.keypoints.KeypointConfig`
             (``max_keypoints`` is per full-resolution level).
         scales: pyramid levels, e.g. ``(1.0, 0.5)``; see
-            :class:`splatloc_train.features.extractor.AlikedExtractor`.
+            :class:`splatloc_train.features.extractor.TorchExtractor`.
         path: if given, the bytes are also written there (atomically).
 
     Returns:
@@ -56,8 +52,9 @@ def export_extractor(
     import onnx
     import torch
 
-    from splatloc_train.features.extractor import AlikedExtractor
+    from splatloc_train.features.extractor import TorchExtractor
     from splatloc_train.features.keypoints import KeypointConfig
+    from splatloc_train.features.networks import network
     from splatloc_train.features.weights import WEIGHTS_SHA256
     from splatloc_train.workspace import write_bytes
 
@@ -71,7 +68,7 @@ def export_extractor(
         score_threshold=score_threshold,
         nms_radius=nms_radius,
     )
-    module = AlikedExtractor.pretrained(name, config, tuple(scales))
+    module = TorchExtractor.pretrained(name, config, tuple(scales))
     example = torch.from_numpy(_example_image(int(height), int(width)))
     model = export_module(
         module, (example,), input_names=[INPUT_NAME], output_names=list(OUTPUT_NAMES)
@@ -98,7 +95,8 @@ def export_extractor(
                 "temperature": config.temperature,
             }
         ),
-        "license": LICENSE_NOTICE,
+        # the weights' licences require their notice with every copy
+        "license": network(name).licence,
     }
     del model.metadata_props[:]
     for key, value in metadata.items():

@@ -44,13 +44,16 @@ IR_VERSIONS = range(7, 11)
 """ONNX IR versions accepted (torch 2.x writes 10)."""
 
 _OPS = (
-    "Add And AveragePool BatchNormalization BitwiseXor Cast Clip Concat Conv Div "
-    "Equal Expand Floor Gather GatherND Gemm Greater GridSample Less MatMul Max "
-    "MaxPool Min Mod Mul Not Or Pad ReduceL2 ReduceProd ReduceSum Relu Reshape Resize "
-    "Selu Shape Sigmoid Slice Softmax Sub TopK Transpose Unsqueeze Where"
+    "Add And AveragePool BatchNormalization BitwiseXor Cast Clip Concat Conv "
+    "DepthToSpace Div Equal Expand Floor Gather GatherND Gemm Greater GridSample "
+    "InstanceNormalization Less MatMul Max MaxPool Min Mod Mul Not Or Pad ReduceL2 "
+    "ReduceMean ReduceProd ReduceSum Relu Reshape Resize Selu Shape Sigmoid Slice "
+    "Softmax Sub TopK Transpose Unsqueeze Where"
 )
 ALLOWED_OPS = frozenset(_OPS.split())
-"""The union of the ops in our exported extractor and decoder graphs."""
+"""The union of the ops in our exported extractor (ALIKED and XFeat) and decoder
+graphs. XFeat adds three that keep or shrink their input's size:
+InstanceNormalization, DepthToSpace and ReduceMean."""
 
 _FLOAT, _UINT8, _INT32, _INT64, _BOOL, _FLOAT16 = 1, 2, 6, 7, 9, 10
 _ITEMSIZE = {_FLOAT: 4, _UINT8: 1, _INT32: 4, _INT64: 8, _BOOL: 1, _FLOAT16: 2}

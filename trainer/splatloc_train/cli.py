@@ -16,6 +16,7 @@ from splatloc_rt.cli_support import (
 )
 
 from .data import open_dataset
+from .features.networks import NETWORKS
 from .gaussians.train import PRESETS as GAUSSIAN_PRESETS
 from .novel_views import NOVEL_VIEW_YAWS, NovelViewConfig
 from .train import PRESETS, TrainConfig, train
@@ -122,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument(
         "--extractor",
-        choices=["aliked-n16", "aliked-t16"],
+        choices=sorted(NETWORKS),
         default=None,
         help="feature network (default: the preset's)",
     )

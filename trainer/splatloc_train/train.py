@@ -40,8 +40,9 @@ from splatloc_rt.retrieval import vlad
 
 from .codebook import learn_codebook
 from .data import Dataset, Sequence
-from .features.extractor import AlikedExtractor
+from .features.extractor import TorchExtractor
 from .features.keypoints import KeypointConfig
+from .features.networks import network, pretrained
 from .field import (
     DescriptorField,
     DistillConfig,
@@ -69,14 +70,15 @@ class TrainConfig:
     """Everything that decides what the trainer writes."""
 
     extractor: str = "aliked-n16"
-    """Feature network: aliked-n16 (128-d) or aliked-t16 (64-d)."""
+    """Feature network (``features.networks.NETWORKS``): aliked-n16 (128-d),
+    aliked-t16 (64-d) or xfeat (64-d, about 5x faster on a CPU)."""
     keyframe_step: int = 5
     """Every k-th valid training frame is a keyframe (SplatLoc: 5)."""
-    key_score_threshold: float = 0.2
-    """ALIKED score above which a pixel spawns a key point (a landmark candidate).
-    SplatLoc's 0.005 is for SuperPoint's softmax map; ALIKED's sigmoid map is on
-    another scale: 0.2 keeps 3.1 % of the pixels of the room scene (0.1: 4.6 %,
-    0.35: 2.0 %), measured over six of its frames."""
+    key_score_threshold: float | None = None
+    """Extractor score above which a pixel spawns a key point (a landmark
+    candidate); None: the network's own (``Network.key_score_threshold``: 0.2 for
+    ALIKED, about 3 % of the room's pixels). SplatLoc's 0.005 is for SuperPoint's
+    softmax map and does not transfer."""
     subsample: int = 64
     """One in this many of the other valid pixels spawns a (non-key) point."""
     retrieval_keypoints: int = 1024
@@ -132,6 +134,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         from .gaussians.train import PRESETS as GAUSSIAN_PRESETS
 
+        network(self.extractor)  # names the choices on a typo
+
         if self.gaussians is not None and self.gaussians not in GAUSSIAN_PRESETS:
             raise ValueError(
                 f"gaussians must be one of {sorted(GAUSSIAN_PRESETS)} or None, "
@@ -156,6 +160,15 @@ class TrainConfig:
                 f"landmark_selection must be 'saliency' or 'uniform', "
                 f"got {self.landmark_selection!r}"
             )
+
+    @property
+    def spawn_threshold(self) -> float:
+        """``key_score_threshold``, or the network's own when it is None (a property,
+        not resolved at construction, so ``replace(cfg, extractor=...)`` cannot keep
+        another network's value)."""
+        if self.key_score_threshold is not None:
+            return self.key_score_threshold
+        return network(self.extractor).key_score_threshold
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -199,7 +212,8 @@ class _Run:
 
 def stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
     """Each stage's config includes everything upstream, so a change propagates."""
-    d = c.to_dict()
+    # the threshold in force, so a workspace records the number it was made with
+    d = {**c.to_dict(), "key_score_threshold": c.spawn_threshold}
     observe = {
         k: d[k]
         for k in (
@@ -255,7 +269,7 @@ def stage_configs(c: TrainConfig) -> dict[str, dict[str, Any]]:
 def _observe(run: _Run) -> dict[str, Any]:
     cfg, seq = run.config, run.train
     rng = np.random.default_rng(cfg.seed)
-    extractor = AlikedExtractor.pretrained(
+    extractor = TorchExtractor.pretrained(
         cfg.extractor,
         KeypointConfig(max_keypoints=cfg.retrieval_keypoints),
         cfg.extractor_scales,
@@ -279,7 +293,7 @@ def _observe(run: _Run) -> dict[str, Any]:
                 s,
                 f.T_wc,
                 seq.camera,
-                threshold=cfg.key_score_threshold,
+                threshold=cfg.spawn_threshold,
                 subsample=cfg.subsample,
                 rng=rng,
             )
@@ -376,7 +390,7 @@ def _heldout_identification(
     if cfg.field_probe_frames == 0 or not len(mid):
         return {}
     frames = mid[np.linspace(0, len(mid) - 1, cfg.field_probe_frames).astype(int)]
-    extractor = AlikedExtractor.pretrained(cfg.extractor)
+    extractor = TorchExtractor.pretrained(cfg.extractor)
     tree = cKDTree(cand_xyz)
     rng = np.random.default_rng(cfg.seed)
     hits = dict.fromkeys(by, 0)
@@ -390,7 +404,7 @@ def _heldout_identification(
             score[0, 0].numpy(),
             f.T_wc,
             seq.camera,
-            threshold=cfg.key_score_threshold,
+            threshold=cfg.spawn_threshold,
             subsample=1 << 30,
             rng=rng,
         )
@@ -517,7 +531,7 @@ def _dense_keyframes(run: _Run, what: str):
     """Each keyframe with its dense ALIKED descriptor and score maps, recomputed
     (the observe stage does not keep 60 full-size maps)."""
     kf = run.ws.load_arrays("observations")["keyframe_index"]
-    extractor = AlikedExtractor.pretrained(run.config.extractor)
+    extractor = TorchExtractor.pretrained(run.config.extractor)
     for i in run.bar(kf, desc=what, unit="kf"):
         f = run.train[int(i)]
         with torch.inference_mode():
@@ -548,7 +562,10 @@ def _gaussians(run: _Run) -> dict[str, Any]:
     res = train_gaussians(
         frames,
         run.train.camera,
-        GAUSSIAN_PRESETS[cfg.gaussians],
+        # key pixels as the observe stage spawned them, whatever the network
+        dataclasses.replace(
+            GAUSSIAN_PRESETS[cfg.gaussians], key_score_threshold=cfg.spawn_threshold
+        ),
         progress=run.progress,
         log=run.log,
     )
@@ -702,7 +719,7 @@ def _landmarks(run: _Run) -> dict[str, Any]:
     if len(cand) == 0:
         raise ValueError(
             "no key points: lower key_score_threshold (no pixel scored above "
-            f"{cfg.key_score_threshold})"
+            f"{cfg.spawn_threshold})"
         )
     depths = _keyframe_depths(run, kf)
     if cfg.landmark_score == "spawn":
@@ -809,8 +826,6 @@ def _keyframes(run: _Run) -> dict[str, Any]:
 def _novel_views(run: _Run) -> dict[str, Any]:
     """Descriptors of the landmarks in virtual views of every keyframe, merged into
     the fused ones (``landmark_views.npz``; the exporter prefers them)."""
-    from .features.aliked import Aliked
-
     cfg = run.config.novel_views
     if not cfg.yaw_deg:
         return {"files": [], "skipped": True}
@@ -829,7 +844,7 @@ def _novel_views(run: _Run) -> dict[str, Any]:
         frames(),
         run.train.camera,
         lm["xyz"].astype(np.float64),
-        Aliked.pretrained(run.config.extractor),
+        pretrained(run.config.extractor),
         cfg,
     )
     merged = merge_descriptors(lm["descriptors"], views, counts, cfg.weight)

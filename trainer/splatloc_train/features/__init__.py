@@ -1,16 +1,16 @@
-"""2D features: ALIKED dense maps from the published weights, and keypoint selection
-shared by mapping and the exported query extractor."""
+"""2D features: ALIKED and XFeat dense maps from the published weights, and keypoint
+selection shared by mapping and the exported query extractor."""
 
 from .aliked import Aliked
-from .extractor import AlikedExtractor
+from .extractor import TorchExtractor
 from .keypoints import KeypointConfig, detect, select_keypoints
 from .weights import WEIGHTS_SHA256, WeightsError, weights_path
 
 __all__ = [
     "WEIGHTS_SHA256",
     "Aliked",
-    "AlikedExtractor",
     "KeypointConfig",
+    "TorchExtractor",
     "WeightsError",
     "detect",
     "select_keypoints",

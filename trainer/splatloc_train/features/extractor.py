@@ -15,16 +15,17 @@ from torch import nn
 
 from splatloc_rt.extract import Features, check_rgb
 
-from .aliked import Aliked
 from .keypoints import KeypointConfig, detect
+from .networks import pretrained
 
 SCALES = (1.0, 0.5, 0.25)
 """Pyramid levels an extractor may use: the image and its 2x2 / 4x4 area averages."""
 
 
-class AlikedExtractor(nn.Module):
-    """ALIKED score map, :func:`.keypoints.detect`, and descriptors of the dense map
-    at the keypoints (:meth:`.aliked.Aliked.describe`, never the full map).
+class TorchExtractor(nn.Module):
+    """A network's score map (ALIKED or XFeat, :mod:`.networks`),
+    :func:`.keypoints.detect`, and descriptors of the dense map at the keypoints
+    (the network's ``describe``, never the full map).
 
     With ``scales=(1.0, 0.5)`` the image is also processed at half resolution
     (``round(K * s)`` keypoints per level, coordinates mapped back to the full image,
@@ -35,7 +36,7 @@ class AlikedExtractor(nn.Module):
 
     def __init__(
         self,
-        net: Aliked,
+        net: nn.Module,
         config: KeypointConfig | None = None,
         scales: tuple[float, ...] = (1.0,),
     ) -> None:
@@ -56,9 +57,9 @@ class AlikedExtractor(nn.Module):
         name: str = "aliked-n16",
         config: KeypointConfig | None = None,
         scales: tuple[float, ...] = (1.0,),
-    ) -> AlikedExtractor:
-        """Extractor with the verified published weights of ``name``."""
-        return cls(Aliked.pretrained(name), config, scales)
+    ) -> TorchExtractor:
+        """Extractor with the verified published weights of network ``name``."""
+        return cls(pretrained(name), config, scales)
 
     @property
     def max_keypoints(self) -> int:
