@@ -10,7 +10,7 @@ import pytest
 
 from splatloc_rt.camera import Camera
 from splatloc_rt.geometry import invert_pose, pose_error
-from splatloc_rt.localizer import STAGES, Localizer, LocalizerOptions
+from splatloc_rt.localizer import RATIO_TEST, STAGES, Localizer, LocalizerOptions
 
 
 def test_keyframes_localize_to_millimetres(loc, e2e_scene):
@@ -197,3 +197,11 @@ def test_runtime_never_loads_torch(e2e_map, e2e_scene):
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=300
     )
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_ratio_test_defaults_to_the_extractors_own(loc, e2e_map):
+    assert loc._map.extractor.model_name not in RATIO_TEST
+    assert loc.options.ratio_test == 1.0  # ALIKED: off
+    assert RATIO_TEST["xfeat"] < 1.0
+    with Localizer.from_file(e2e_map, LocalizerOptions(ratio_test=0.8)) as other:
+        assert other.options.ratio_test == 0.8

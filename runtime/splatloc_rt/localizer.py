@@ -40,6 +40,15 @@ from .pnp import PnPOptions, estimate_pose
 from .retrieval import rank, vlad
 from .warp import extract_warped
 
+RATIO_TEST = {"xfeat": 0.9}
+"""Default Lowe ratio per extractor network (the map's ``model_name``); 1.0 (off)
+for the others. ALIKED's neighbouring landmarks have similar descriptors, so a ratio
+test drops more right matches than wrong ones (:mod:`splatloc_rt.match`). XFeat's
+descriptors come from a 1/8-resolution map, and almost every query keypoint finds a
+landmark above the 0.6 similarity floor: on the room's test split 1536 of 1536
+matched on the frames that failed, and the ratio test at 0.9 raises recall at
+5cm/5deg from 91.3 to 98.7 % (README, "XFeat")."""
+
 
 @dataclass(frozen=True)
 class LocalizerOptions:
@@ -53,8 +62,9 @@ class LocalizerOptions:
     """Candidate landmarks matched per query."""
     mutual: bool = False
     """Keep only mutual nearest neighbours (off: see :mod:`splatloc_rt.match`)."""
-    ratio_test: float = 1.0
-    """Lowe ratio on descriptor distances (>= 1 disables)."""
+    ratio_test: float | None = None
+    """Lowe ratio on descriptor distances (>= 1 disables); None: the map's
+    extractor's own (:data:`RATIO_TEST`)."""
     min_similarity: float = 0.6
     """Smallest cosine similarity of a kept match."""
     ransac_threshold_px: float = 4.0
@@ -320,6 +330,11 @@ class Localizer:
             retrieval_top_k=opt.retrieval_top_k or b.retrieval_top_k,
             max_candidates=opt.max_candidates or b.max_candidates,
             memory_budget_mb=opt.memory_budget_mb or b.memory_mb,
+            ratio_test=(
+                RATIO_TEST.get(map_file.extractor.model_name, 1.0)
+                if opt.ratio_test is None
+                else opt.ratio_test
+            ),
         )
         cv2.setNumThreads(self.options.threads)
         rss0 = resident_bytes()
