@@ -66,7 +66,9 @@ def test_matching_equals_reference():
     truth = rng.choice(400, 150, replace=False)
     noisy = lm[truth] + 0.15 * rng.normal(size=(150, 64))
     q = unit(np.r_[noisy, rng.normal(size=(50, 64))]).astype(np.float32)
-    qi, li, sim, margin = match_descriptors(q, lm, ratio=0.9, min_similarity=0.3)
+    qi, li, sim, margin = match_descriptors(
+        q, lm, mutual=True, ratio=0.9, min_similarity=0.3
+    )
     pairs = list(zip(qi.tolist(), li.tolist(), strict=True))
     assert pairs == reference_matches(q, lm, 0.9, 0.3)
     assert np.allclose(sim, np.sum(q[qi] * lm[li], 1), atol=1e-6)
@@ -74,10 +76,8 @@ def test_matching_equals_reference():
     assert np.allclose(margin, sim - second, atol=1e-6) and np.all(margin >= 0)
     correct = np.mean(li[qi < 150] == truth[qi[qi < 150]])
     assert correct > 0.95 and (qi >= 150).sum() < 5
-    qi2, li2, _, _ = match_descriptors(
-        q, lm, mutual=False, ratio=1.0, min_similarity=0.3
-    )
-    pairs2 = list(zip(qi2.tolist(), li2.tolist(), strict=True))
+    qi2, li2, _, _ = match_descriptors(q, lm, min_similarity=0.3)  # the defaults:
+    pairs2 = list(zip(qi2.tolist(), li2.tolist(), strict=True))  # plain NN
     assert pairs2 == reference_matches(q, lm, 1.0, 0.3, mutual=False)
     assert len(qi2) >= len(qi)
 

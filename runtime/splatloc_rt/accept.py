@@ -78,7 +78,9 @@ class AcceptConfig:
     min_inliers: int = 30
     """Fewest PnP inliers (floor)."""
     min_inlier_ratio: float = 0.1
-    """Fewest inliers per match (floor)."""
+    """Fewest inliers per match (floor). Plain nearest-neighbour matching keeps
+    many matches, so right poses on the room scene have 0.12-0.6 (at 0.2, right
+    poses with 100-175 inliers were rejected)."""
     max_reprojection_error_px: float = 2.5
     """Largest mean inlier reprojection error (floor)."""
     min_confidence: float = 0.5

@@ -34,7 +34,7 @@ from .extract import Extractor, Features, check_rgb
 from .geometry import camera_center, matrix_to_quat_wxyz, pose_error
 from .graph_check import check_decoder
 from .mapfile import MapFile
-from .match import match_descriptors, match_guided
+from .match import MUTUAL, RATIO, match_descriptors, match_guided
 from .memory import resident_bytes
 from .pnp import PnPOptions, estimate_pose
 from .retrieval import rank, vlad
@@ -51,17 +51,18 @@ class LocalizerOptions:
     """Keyframes retrieved per query."""
     max_candidates: int | None = None
     """Candidate landmarks matched per query."""
-    mutual: bool = False
+    mutual: bool = MUTUAL
     """Keep only mutual nearest neighbours (off: see :mod:`splatloc_rt.match`)."""
-    ratio_test: float = 1.0
-    """Lowe ratio on descriptor distances (>= 1 disables)."""
+    ratio_test: float = RATIO
+    """Lowe ratio on descriptor distances (>= 1 disables; off by default, see
+    :mod:`splatloc_rt.match`)."""
     min_similarity: float = 0.6
     """Smallest cosine similarity of a kept match."""
-    ransac_threshold_px: float = 4.0
+    ransac_threshold_px: float = PnPOptions.threshold_px
     """PnP inlier threshold in pixels (at the extractor's resolution)."""
-    ransac_iterations: int = 2000
+    ransac_iterations: int = PnPOptions.iterations
     """Maximum RANSAC iterations."""
-    ransac_confidence: float = 0.9999
+    ransac_confidence: float = PnPOptions.confidence
     """RANSAC stopping confidence."""
     pnp_backend: str = "usac_prosac"
     """"usac_prosac", "usac_magsac" or "ransac_p3p" (see :mod:`splatloc_rt.pnp`).
@@ -87,12 +88,11 @@ class LocalizerOptions:
     finds matches consistent with it and gets it accepted (on the room's 150 test
     frames, refining from 12 inliers accepted 9 poses more than 5 cm off instead of
     2, at the same recall)."""
-    min_inliers: int = 30
+    min_inliers: int = AcceptConfig.min_inliers
     """Fewest PnP inliers to accept a pose (and to refine it by guided matching)."""
-    min_inlier_ratio: float = 0.1
-    """Fewest inliers per match to accept a pose (plain nearest-neighbour matching
-    keeps many matches, so right poses on the room scene have 0.12-0.6)."""
-    max_reprojection_error_px: float = 2.5
+    min_inlier_ratio: float = AcceptConfig.min_inlier_ratio
+    """Fewest inliers per match to accept a pose (see ``AcceptConfig``)."""
+    max_reprojection_error_px: float = AcceptConfig.max_reprojection_error_px
     """Largest mean inlier reprojection error to accept a pose."""
     query_warps: tuple[tuple[float, float], ...] = (
         (90.0, 1.0),

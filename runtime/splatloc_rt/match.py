@@ -2,8 +2,9 @@
 check and ratio test.
 
 Replaces the official code's Hungarian assignment (O(n^3), and it hands
-zero-similarity pairs to RANSAC). The runtime's default is plain nearest neighbour
-above a similarity floor: landmarks sit a few centimetres apart and ALIKED's dense
+zero-similarity pairs to RANSAC). The default (:data:`MUTUAL`, :data:`RATIO`, which
+``LocalizerOptions`` takes) is plain nearest neighbour, above the caller's
+similarity floor: landmarks sit a few centimetres apart and ALIKED's dense
 descriptors vary smoothly, so the mutual check and the ratio test drop more right
 matches than wrong ones (README, "Matching").
 """
@@ -13,6 +14,11 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+
+MUTUAL: bool = False
+"""Default of the mutual check: off (module docstring)."""
+RATIO: float = 1.0
+"""Default Lowe ratio: 1, the test disabled (module docstring)."""
 
 
 class Matches(NamedTuple):
@@ -35,8 +41,8 @@ def match_descriptors(
     query: np.ndarray,
     landmarks: np.ndarray,
     *,
-    mutual: bool = True,
-    ratio: float = 0.9,
+    mutual: bool = MUTUAL,
+    ratio: float = RATIO,
     min_similarity: float = 0.0,
 ) -> Matches:
     """Match unit descriptors query (M, D) to landmarks (N, D).

@@ -26,7 +26,7 @@ import numpy as np
 
 from splatloc_rt.accept import AcceptConfig, KeyframeIndex, assess
 from splatloc_rt.camera import Camera
-from splatloc_rt.localizer import LocalizeResult
+from splatloc_rt.localizer import LocalizeResult, LocalizerOptions
 from splatloc_rt.match import match_descriptors
 from splatloc_rt.pnp import PnPOptions, estimate_pose
 from splatloc_rt.retrieval import rank, vlad
@@ -39,7 +39,7 @@ SIFT_DIM = 128
 
 @dataclass(frozen=True)
 class SiftMapConfig:
-    """How the SIFT map is built and queried (defaults mirror ``LocalizerOptions``
+    """How the SIFT map is built and queried (defaults are ``LocalizerOptions``'
     where the two pipelines share a stage)."""
 
     n_features: int = 2000
@@ -61,23 +61,25 @@ class SiftMapConfig:
     """Lowe ratio on RootSIFT distances (>= 1 disables)."""
     mutual: bool = False
     """Also require the keyframe keypoint's nearest query keypoint to be the match."""
-    ransac_threshold_px: float = 4.0
+    ransac_threshold_px: float = LocalizerOptions.ransac_threshold_px
     """PnP inlier threshold in pixels."""
-    ransac_iterations: int = 2000
+    ransac_iterations: int = LocalizerOptions.ransac_iterations
     """Maximum RANSAC iterations."""
-    ransac_confidence: float = 0.9999
+    ransac_confidence: float = LocalizerOptions.ransac_confidence
     """RANSAC stopping confidence."""
-    pnp_backend: str = "usac_magsac"
-    """"usac_magsac" or "ransac_p3p" (see :mod:`splatloc_rt.pnp`)."""
-    min_inliers: int = 30
+    pnp_backend: str = PnPOptions.backend
+    """"usac_magsac" or "ransac_p3p" (see :mod:`splatloc_rt.pnp`); not the
+    localizer's PROSAC, which needs matches best first: these come in query
+    keypoint order."""
+    min_inliers: int = LocalizerOptions.min_inliers
     """Fewest PnP inliers to accept a pose."""
-    min_inlier_ratio: float = 0.1
+    min_inlier_ratio: float = LocalizerOptions.min_inlier_ratio
     """Fewest inliers per match to accept a pose."""
-    max_reprojection_error_px: float = 2.5
+    max_reprojection_error_px: float = LocalizerOptions.max_reprojection_error_px
     """Largest mean inlier reprojection error to accept a pose."""
-    min_confidence: float = AcceptConfig.min_confidence
+    min_confidence: float = LocalizerOptions.min_confidence
     """Smallest confidence accepted (:mod:`splatloc_rt.accept`)."""
-    ambiguity_ratio: float = AcceptConfig.ambiguity_ratio
+    ambiguity_ratio: float = LocalizerOptions.ambiguity_ratio
     """Second-hypothesis support share that makes a frame ambiguous."""
     threads: int = 2
     """OpenCV threads (SIFT and PnP)."""
@@ -103,8 +105,6 @@ class SiftMapConfig:
             raise ValueError("SiftMapConfig.depth_edge_tolerance must be >= 0")
         if not self.ratio_test > 0:
             raise ValueError("SiftMapConfig.ratio_test must be > 0 (>= 1 disables)")
-        if not 0 <= self.min_inlier_ratio <= 1:
-            raise ValueError("SiftMapConfig.min_inlier_ratio must be in [0, 1]")
         # PnPOptions and AcceptConfig validate their fields with their own messages.
         self.pnp_options()
         self.accept_config()
