@@ -17,7 +17,7 @@ from splatloc_rt.cli_support import (
 )
 from splatloc_train.workspace import Workspace, WorkspaceError
 
-from .export import ExportConfig, export_map
+from .export import CHOICES, ExportConfig, export_map
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -75,20 +75,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("map", help="output .slmap file")
     p.add_argument(
         "--descriptors",
-        choices=["baked", "decoder", "both"],
-        default="baked",
+        choices=CHOICES["descriptors"],
+        default=ExportConfig.descriptors,
         help="pre-decode descriptors at the landmarks, ship the ONNX decoder, or both",
     )
     p.add_argument(
         "--precision",
-        choices=["fp32", "fp16", "int8"],
-        default="fp16",
+        choices=CHOICES["precision"],
+        default=ExportConfig.precision,
         help="storage of the baked descriptors",
     )
     p.add_argument(
         "--baked-from",
-        choices=["fused", "field", "alpha", "alpha-rendered"],
-        default="fused",
+        choices=CHOICES["baked_from"],
+        default=ExportConfig.baked_from,
         help="baked descriptors from the fused feature volume, the distilled field, "
         "or the Gaussians' alpha-blended latents (the LangSplat-style baseline: "
         "each landmark's key Gaussian, or rendered at its spawning keyframe)",
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--max-keypoints",
         type=int,
-        default=1024,
+        default=ExportConfig.max_keypoints,
         help="keypoints the query extractor returns at full resolution (each "
         "pyramid level adds its share)",
     )

@@ -12,7 +12,7 @@ import hashlib
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -32,6 +32,15 @@ from splatloc_train.workspace import Workspace
 from .pack import MapContents
 
 DescriptorMode = Literal["baked", "decoder", "both"]
+Precision = Literal["fp32", "fp16", "int8"]
+BakedFrom = Literal["fused", "field", "alpha", "alpha-rendered"]
+CHOICES: dict[str, tuple[str, ...]] = {
+    "descriptors": get_args(DescriptorMode),
+    "precision": get_args(Precision),
+    "baked_from": get_args(BakedFrom),
+}
+"""The allowed values of each string field of ``ExportConfig``, from its types
+(the checks below and ``splatloc-export``'s choices use this)."""
 
 
 @dataclass(frozen=True)
@@ -41,9 +50,9 @@ class ExportConfig:
     descriptors: DescriptorMode = "baked"
     """Landmark descriptors pre-decoded into the map ("baked"), the field shipped as
     an ONNX decoder the runtime evaluates ("decoder"), or both."""
-    precision: Literal["fp32", "fp16", "int8"] = "fp16"
+    precision: Precision = "fp16"
     """Storage of baked descriptors."""
-    baked_from: Literal["fused", "field", "alpha", "alpha-rendered"] = "fused"
+    baked_from: BakedFrom = "fused"
     """Baked descriptors from the fused feature volume at the landmarks, merged with
     the workspace's novel views when it has them (default: on the room 98.0 %
     against the field's 88.7 % at 5cm/5deg, README "Decisions"), from the distilled
@@ -62,20 +71,12 @@ class ExportConfig:
     close-up queries (README, "Scale")."""
 
     def __post_init__(self) -> None:
-        if self.descriptors not in ("baked", "decoder", "both"):
-            raise ValueError(
-                f"descriptors must be 'baked', 'decoder' or 'both', "
-                f"got {self.descriptors!r}"
-            )
-        if self.precision not in ("fp32", "fp16", "int8"):
-            raise ValueError(
-                f"precision must be fp32, fp16 or int8, not {self.precision}"
-            )
-        if self.baked_from not in ("fused", "field", "alpha", "alpha-rendered"):
-            raise ValueError(
-                "baked_from must be fused, field, alpha or alpha-rendered, "
-                f"not {self.baked_from}"
-            )
+        for name, allowed in CHOICES.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(
+                    f"ExportConfig.{name} must be one of {', '.join(allowed)}, "
+                    f"got {getattr(self, name)!r}"
+                )
         if self.max_keypoints < 1:
             raise ValueError("max_keypoints must be >= 1")
 
@@ -186,7 +187,7 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
         ),
         budgets=Budgets(
             max_keypoints=total_kp,
-            max_candidates=min(5000, len(xyz)),
+            max_candidates=min(Budgets.max_candidates, len(xyz)),
         ),
         descriptors=baked,
         decoder=decoder,
