@@ -239,9 +239,9 @@ the test split for the main map's evaluation: 200 beside the other place."""
 
 def train_config(preset: str, v: Variant | None = None):
     from splatloc_train.novel_views import NOVEL_VIEW_YAWS, NovelViewConfig
-    from splatloc_train.train import PRESETS
+    from splatloc_train.train import DEFAULT_PRESET, PRESETS
 
-    cfg = PRESETS["fast"]
+    cfg = PRESETS[DEFAULT_PRESET]
     if preset == "tiny":  # a CI-sized scene: smaller field, fewer landmarks
         cfg = dataclasses.replace(
             cfg,

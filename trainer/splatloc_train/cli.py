@@ -18,7 +18,7 @@ from splatloc_rt.cli_support import (
 from .data import open_dataset
 from .gaussians.train import PRESETS as GAUSSIAN_PRESETS
 from .novel_views import NOVEL_VIEW_YAWS, NovelViewConfig
-from .train import PRESETS, TrainConfig, train
+from .train import DEFAULT_PRESET, PRESETS, TrainConfig, train
 from .workspace import Workspace, WorkspaceError
 
 log = logging.getLogger("splatloc-train")
@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--preset",
         choices=sorted(PRESETS),
-        default="fast",
+        default=DEFAULT_PRESET,
         help="named training configuration (README: presets)",
     )
     p.add_argument(

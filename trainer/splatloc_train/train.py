@@ -66,7 +66,9 @@ from .workspace import Workspace, WorkspaceError, atomic_path
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Everything that decides what the trainer writes."""
+    """Everything that decides what the trainer writes. The defaults are the
+    paper-sized base that :data:`PRESETS` modify; ``splatloc-train`` and
+    :func:`train` without a config run ``PRESETS[DEFAULT_PRESET]``."""
 
     extractor: str = "aliked-n16"
     """Feature network: aliked-n16 (128-d) or aliked-t16 (64-d)."""
@@ -108,9 +110,8 @@ class TrainConfig:
     saliency: SaliencyConfig = dataclasses.field(default_factory=SaliencyConfig)
     selection: SelectionConfig = dataclasses.field(default_factory=SelectionConfig)
     gaussians: str | None = None
-    """Gaussian-splatting preset (``splatloc_train.gaussians.train.PRESETS``:
-    "fast", "default", "fast-noreg") trained after ``observe``; None skips the
-    stage."""
+    """Name of a Gaussian-splatting preset (``splatloc_train.gaussians.train.PRESETS``)
+    trained after ``observe``; None skips the stage."""
     alpha_features: AlphaFeatureConfig = dataclasses.field(
         default_factory=AlphaFeatureConfig
     )
@@ -168,8 +169,13 @@ PRESETS: dict[str, TrainConfig] = {
         surface_samples=150_000,
         field=FieldConfig(log2_table_size=None, finest_cell=0.03),
     ),
-    "default": TrainConfig(gaussians="fast"),
+    # the paper-sized base (2^19 table, 6 cm finest cell, 300k surface samples)
+    # with the fast Gaussian map: learned landmark scores and alpha features
+    "full": TrainConfig(gaussians="fast"),
 }
+"""Named training configs (``splatloc-train --preset``)."""
+DEFAULT_PRESET = "fast"
+"""The preset ``splatloc-train`` runs unless told otherwise."""
 
 
 def peak_rss_mb() -> float:
@@ -647,7 +653,7 @@ def load_alpha_features(ws: Workspace) -> tuple[Any, Any]:
     if rec.get("skipped"):
         raise ValueError(
             "the workspace has no Gaussians: train it with a gaussians preset "
-            "(splatloc-train --preset default) for alpha-blended features"
+            "(splatloc-train --gaussians fast) for alpha-blended features"
         )
     a = ws.load_arrays("gaussian_features")
     feats = AlphaFeatures(
@@ -887,7 +893,7 @@ def train(
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Run (or resume) every stage into ``workspace``; returns the summary."""
-    cfg = config or TrainConfig()
+    cfg = config or PRESETS[DEFAULT_PRESET]
     ws = Workspace.create(
         workspace,
         {"dataset": str(dataset.root), "format": dataset.format},
