@@ -23,7 +23,8 @@ from splatloc_train.field import (
 @pytest.mark.parametrize(
     ("finest", "params", "hashed"),
     # SplatLoc's scenes (R = int(longest side / 0.06)): room_0, manolis, apt1_kitchen;
-    # parameter counts from the tcnn offset-table formula (research/anchors.md §1).
+    # parameter counts from tiny-cuda-nn's offset-table formula (a level holds
+    # min(T, (ceil(scale) + 1)^3 rounded up to a multiple of 8) entries).
     [(133, 6_751_392, 4), (96, 5_016_688, 2), (80, 3_757_712, 0)],
 )
 def test_level_layout_matches_tcnn(finest, params, hashed):

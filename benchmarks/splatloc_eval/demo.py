@@ -691,7 +691,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="the tiny scene and five variants (about 4 minutes)",
+        help="the tiny scene and five variants (about 7 minutes from scratch)",
     )
     p.add_argument(
         "--gaussians",

@@ -1,7 +1,6 @@
 """Rejection evaluation: how often does a localizer report a confident wrong pose?
 
-Definitions are fixed here, before any number is looked at (``../shared/research/
-rejection.md``, "How to evaluate"):
+Definitions are fixed here, before any number is looked at:
 
 - a pose is *correct* within 5 cm / 5 deg of the ground truth, *wrong* otherwise;
 - on the test split: wrong / accepted and wrong / all queries, with Clopper-Pearson 95 %

@@ -1,9 +1,11 @@
 """Workspace -> map contents -> ``.slmap`` bytes.
 
-The workspace is the only thing read: landmarks and their saliency, the distilled
-field (baked at the landmarks and/or exported as an ONNX decoder), the keyframe
-database and retrieval codebook. The query extractor graph is exported from the same
-ALIKED weights the trainer used, so map and query descriptors share one space.
+The workspace is the only thing read: landmarks and their saliency, their
+descriptors (baked from the fused feature volume by default, or from the distilled
+field or the Gaussians, ``ExportConfig.baked_from``) and/or the field as an ONNX
+decoder, the keyframe database and retrieval codebook. The query extractor graph
+is exported from the same ALIKED weights the trainer used, so map and query
+descriptors share one space.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 The field is written with ONNX-exportable ops only (gather, integer arithmetic,
 bitwise xor), so the dynamo exporter translates it at opset 18 with a dynamic batch.
 The hash table is stored as an fp16 initializer (gathered, then cast to fp32: half
-the file, research/raster.md §3), and the rows no surface point interpolates from
+the file), and the rows no surface point interpolates from
 are zeroed: the runtime only decodes on the surface, and zero rows compress.
 """
 

@@ -5,7 +5,8 @@ over the query's descriptors) -> cull landmarks (the retrieved keyframes' visibi
 lists, or the prior pose in video mode) -> descriptors of the candidates (baked, or the
 ONNX decoder behind a cache) -> nearest-neighbour matching -> PROSAC PnP + LM ->
 guided re-matching -> accept or reject; a rejected query is tried again turned
-in-plane. The result carries per-stage timings and, on failure, the reason.
+in-plane or zoomed out (``LocalizerOptions.query_warps``). The result carries
+per-stage timings and, on failure, the reason.
 
 Errors: ``ValueError`` for bad input (image, camera, timestamp), ``MapFormatError``
 (a ValueError) for a bad map, including an embedded graph that fails or breaks its

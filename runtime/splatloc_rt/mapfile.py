@@ -1,7 +1,8 @@
 """Reader and validator of ``.slmap`` map files: the runtime's trust boundary.
 
 A map may be truncated, corrupted or hostile, the FlatBuffers Python runtime has no
-verifier, and the numba kernels downstream do not bounds-check. So
+verifier, and the stages downstream index arrays with the file's ids and offsets
+without checking them again. So
 :meth:`MapFile.open` checks everything before it returns: size and trailer, file
 identifier, the whole-file and per-section CRC-32s, versions, enum values, every array
 length against its count, every index range, finite floats, rigid poses and the

@@ -727,8 +727,9 @@ def _landmarks(run: _Run) -> dict[str, Any]:
         cfg.saliency,
     )
     # Several keyframes spawn the same surface point; keep the most salient per
-    # voxel so that a small scene cannot fill its quota with near-duplicates (which
-    # defeat the matcher's mutual and ratio tests).
+    # voxel so that a small scene cannot fill its quota with near-duplicates (whose
+    # like descriptors split a point's nearest-neighbour matches between them and
+    # leave each a small margin, the order PROSAC samples in).
     keep = one_per_voxel(kp["xyz"][cand], sal.total, cfg.landmark_voxel)
     cand = cand[keep]
     sal = Saliency(*(getattr(sal, f.name)[keep] for f in dataclasses.fields(sal)))

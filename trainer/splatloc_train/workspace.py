@@ -1,12 +1,16 @@
 """The workspace folder: everything the trainer makes, and all the exporter reads.
 
-Layout (documented in the README, "Workspace"):
+Layout (documented in the README, "Workspace layout"):
 
     ws/
       workspace.json   format tag, version, toolkit version, config, stage records
-      <stage>.npz      arrays of a stage (keypoints, surface, landmarks, keyframes)
+      <name>.npz       arrays, one file per kind, named in their stage's record:
+                       keypoints, surface, samples, observations (observe),
+                       landmarks, keyframes, gaussian_features, landmark_views
+                       (novel_views)
       field.pt         descriptor-field weights (torch state dict)
       gaussians.ply    Gaussians, INRIA 3DGS layout with extra properties
+      renders.png      Gaussian renders beside the test views
       metrics.json     numbers per stage (counts, cosine, times, memory)
       train.log        the training log
 
