@@ -7,6 +7,14 @@ import pytest
 from e2e import e2e_train_config
 
 
+def pytest_collection_modifyitems(items):
+    """Every test that needs the trained end-to-end workspace (about 100 s to make,
+    once per session) is ``slow``: ``pytest -m "not slow"`` runs without it."""
+    for item in items:
+        if "e2e_workspace" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)
+
+
 @pytest.fixture(scope="session")
 def e2e_scene(tmp_path_factory):
     """The ``tiny`` preset, seed 0, as a Dataset."""

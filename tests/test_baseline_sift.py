@@ -105,7 +105,8 @@ def test_keyframes_localize_to_millimetres(tiny, loc, sift_map):
         res = loc.localize(f.rgb, f.camera)
         assert res.success, res.reason
         dt, dr = pose_error(res.cam_from_world, invert_pose(f.T_wc))
-        assert dt < 0.01 and dr < 0.5, (i, dt, dr)
+        # its own lifted keypoints: a pose to 1e-7 m here
+        assert dt < 0.001 and dr < 0.05, (i, dt, dr)
         assert res.retrieved[0] == 3 * k  # a keyframe retrieves itself first
         assert set(res.timings_ms) == {
             "extract",

@@ -1,5 +1,7 @@
 """The demo's rows share workspaces and maps only when their configs are equal."""
 
+from dataclasses import replace
+
 from splatloc_eval.demo import (
     VARIANTS_FULL,
     VARIANTS_GAUSSIANS,
@@ -7,6 +9,7 @@ from splatloc_eval.demo import (
     _fork_source,
     train_config,
 )
+from splatloc_export.export import CHOICES
 
 ALL = VARIANTS_FULL + VARIANTS_GAUSSIANS
 
@@ -26,8 +29,11 @@ def test_a_workspace_key_names_one_training_config():
 def test_map_files_differ_when_exports_differ():
     keys = {}
     for v in ALL:
-        key = f"{v.ws_key}_{v.descriptors}_{v.precision}_{v.baked_from}"
-        assert keys.setdefault(key, v.name) == v.name, (key, v.name)
+        assert keys.setdefault(v.map_key, v.name) == v.name, (v.map_key, v.name)
+        for name, values in (*CHOICES.items(), ("landmarks", (7,))):
+            for value in set(values) - {getattr(v, name)}:
+                other = replace(v, **{name: value})
+                assert other.map_key != v.map_key, (v.name, name, value)
     assert len({v.name for v in ALL}) == len(ALL)
     assert set(VARIANTS_QUICK) <= set(VARIANTS_FULL)
 

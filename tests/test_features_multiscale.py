@@ -36,6 +36,7 @@ def test_half_level_is_the_pooled_image_mapped_back(image):
     assert np.abs(np.sort(half.keypoints, axis=0) - want).max() < 1e-3
 
 
+@pytest.mark.slow  # exports the two-level graph (~20 s)
 def test_pyramid_onnx_equals_torch(image):
     from splatloc_export.onnx_extractor import export_extractor
     from splatloc_rt.extract import Extractor

@@ -16,6 +16,9 @@ import skimage.data
 from splatloc_rt.extract import Extractor, Features
 from splatloc_train.features import weights as W
 
+# every test here uses the session's exported graphs (~20 s to export)
+pytestmark = pytest.mark.slow
+
 # (name, width, height, max_keypoints, score_threshold): t16 at a size that is not a
 # multiple of 32 with a threshold that leaves fewer than K keypoints.
 CASES = {

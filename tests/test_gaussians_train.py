@@ -83,6 +83,7 @@ def trained():
     )
 
 
+@pytest.mark.slow  # the module's trained map (~25 s)
 def test_losses_decrease_and_renders_match_the_wall(trained):
     frames, res = trained
     h = res.history
@@ -109,6 +110,7 @@ def test_losses_decrease_and_renders_match_the_wall(trained):
     assert away["observed_fraction"] == 0 and np.isnan(away["psnr_observed"])
 
 
+@pytest.mark.slow  # the module's trained map (~25 s)
 def test_learned_score_follows_the_supervising_map(trained):
     _, res = trained
     m = res.model
@@ -338,6 +340,7 @@ def test_pca_decoder_recovers_a_low_rank_space():
     assert 0.3 < kept2 < 1.0
 
 
+@pytest.mark.slow  # the module's trained map (~25 s)
 def test_alpha_features_render_the_maps_and_sit_on_the_gaussians(trained):
     frames, res = trained
     views = wall_descriptor_views(frames)
@@ -368,6 +371,7 @@ def test_alpha_features_render_the_maps_and_sit_on_the_gaussians(trained):
         f.rendered_at(res.model, xyz[:2], np.array([0, 9]), poses, CAM)
 
 
+@pytest.mark.slow  # the module's trained map (~25 s)
 def test_alpha_features_name_bad_input(trained):
     frames, res = trained
     views = wall_descriptor_views(frames[:1])

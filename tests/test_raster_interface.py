@@ -227,6 +227,7 @@ def test_gsplat_cuda_matches_numba():
         assert float((a - b).norm() / a.norm()) < 1e-3, name
 
 
+@pytest.mark.slow  # compiles every kernel again with bounds checks (~20 s)
 def test_numba_kernels_under_boundscheck(tmp_path):
     """Compile the kernels fresh with NUMBA_BOUNDSCHECK=1 and render a scene whose
     Gaussians hug the image borders: any out-of-range index raises IndexError."""

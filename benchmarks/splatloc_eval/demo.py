@@ -78,6 +78,11 @@ class Variant:
             key += f"_gs-{self.gaussians}_{self.landmark_score}"
         return key
 
+    @property
+    def map_key(self) -> str:
+        """Name of the row's map file: its workspace and every export choice."""
+        return f"{self.ws_key}_{self.descriptors}_{self.precision}_{self.baked_from}"
+
 
 ALL = 10**9
 
@@ -327,8 +332,7 @@ def step_export(out: Path, spaces: dict[str, Path], variants) -> dict[str, Path]
     maps = {}
     (out / "maps").mkdir(exist_ok=True)
     for v in variants:
-        key = f"{v.ws_key}_{v.descriptors}_{v.precision}_{v.baked_from}"
-        path = out / "maps" / f"{key}.slmap"
+        path = out / "maps" / f"{v.map_key}.slmap"
         src = spaces[v.ws_key]
         if (
             not path.exists()
