@@ -27,7 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .accept import AcceptConfig, KeyframeIndex, assess
+from .accept import AcceptConfig, Assessment, KeyframeIndex, assess
 from .camera import Camera
 from .cull import in_frustum, limit, visible_from_keyframes
 from .decode import DescriptorSource
@@ -37,7 +37,7 @@ from .graph_check import check_decoder
 from .mapfile import MapFile
 from .match import MUTUAL, RATIO, match_descriptors, match_guided
 from .memory import resident_bytes
-from .pnp import PnPOptions, estimate_pose
+from .pnp import PnPOptions, PnPResult, estimate_pose
 from .retrieval import rank, vlad
 from .warp import extract_warped
 
@@ -262,6 +262,23 @@ keyframe distance: at least 1.5x closer for s = 0.5, where the unwarped query's
 own half-resolution level stops reaching."""
 
 
+_FLOOR_KEYPOINTS, _FLOOR_CANDIDATES = 64, 256
+"""The latency budget never cuts a frame below this many keypoints and candidate
+landmarks: fewer could not give ``min_inliers`` (30) matches on most frames. Set
+when the budget was written (6190b37), not measured since."""
+_TUNABLE_SHARE = 0.25
+"""The budget scale drops only when the stages after extraction (the ones it
+scales) took more than this share of an exceeded budget: otherwise extraction
+alone is over budget and cutting matching would cost accuracy for nothing."""
+_SCALE_STEP, _MIN_SCALE = 0.8, 0.25
+"""Each frame over budget multiplies the scale by 0.8 (down to 0.25); each frame
+under ``_RECOVER_BELOW`` of it divides by 0.8 (up to 1): small steps, so one slow
+frame does not halve the next one's matches. Not measured (6190b37)."""
+_RECOVER_BELOW = 0.7
+"""A frame this far under budget lets the scale grow back; the gap to 1 keeps the
+scale from oscillating around the budget. Not measured (6190b37)."""
+
+
 def _warp_name(warp: tuple[float, float]) -> str:
     angle, scale = warp
     parts = [f"turn {angle:g} deg"] if angle else []
@@ -271,6 +288,41 @@ def _warp_name(warp: tuple[float, float]) -> str:
 def _flat(image: np.ndarray) -> bool:
     """No texture a turn could change: every 8th pixel within 1 grey level."""
     return float(image[::8, ::8].std()) < 1.0
+
+
+def _failed(reason: str, facts: dict, **measured) -> LocalizeResult:
+    """A rejected try: what the stages before the failing one counted, and why."""
+    return LocalizeResult(False, np.eye(4), reason=reason, **facts, **measured)
+
+
+def _judged(
+    pnp: PnPResult,
+    verdict: Assessment,
+    rows: np.ndarray,
+    facts: dict,
+    warp: tuple[float, float],
+) -> LocalizeResult:
+    """The try's result once :func:`.accept.assess` has judged its pose."""
+    measured = {
+        "num_inliers": pnp.num_inliers,
+        "reprojection_error_px": pnp.reprojection_error_px,
+        "inliers": rows,
+        "confidence": verdict.confidence,
+        "ambiguous": verdict.ambiguous,
+        "evidence": verdict.evidence,
+        "hypothesis_from_world": pnp.cam_from_world if pnp.success else None,
+    }
+    if verdict.reason:
+        return _failed(verdict.reason, facts, **measured)
+    degraded = "degraded: budgets cut keypoints/candidates" if facts["degraded"] else ""
+    return LocalizeResult(
+        True,
+        pnp.cam_from_world,
+        reason=degraded,
+        query_warp=warp,
+        **facts,
+        **measured,
+    )
 
 
 STAGES: tuple[str, ...] = (
@@ -503,9 +555,11 @@ class Localizer:
         return np.ascontiguousarray(image), camera
 
     def _budget(self) -> tuple[int, int, bool]:
+        """(keypoints, candidates, degraded) for the next try, scaled by the
+        latency budget (:meth:`_finish`), never below the floors."""
         o = self.options
-        k = max(64, int(o.max_keypoints * self._scale))
-        c = max(256, int(o.max_candidates * self._scale))
+        k = max(_FLOOR_KEYPOINTS, int(o.max_keypoints * self._scale))
+        c = max(_FLOOR_CANDIDATES, int(o.max_candidates * self._scale))
         return k, c, self._scale < 1.0
 
     def _run(
@@ -602,112 +656,90 @@ class Localizer:
         scale: float = 1.0,
     ) -> LocalizeResult:
         """One try on the query warped by (``angle_deg``, ``scale``) (:mod:`.warp`;
-        (0, 1): as given); stage timings add up in ``timer`` over the tries."""
+        (0, 1): as given); stage timings add up in ``timer`` over the tries. Each
+        stage that leaves too little for the next ends the try with its reason."""
         n_kp, n_cand, degraded = self._budget()
+        kp, desc = self._extract(image, angle_deg, scale, n_kp, timer)
+        facts = {"num_keypoints": len(kp), "degraded": degraded}
+        if len(kp) < 4:
+            return _failed(
+                "too few keypoints: the image is textureless or blank", facts
+            )
+        retrieved, ids = self._candidates(desc, cam, prior, n_cand, timer)
+        facts.update(retrieved=retrieved, used_prior=prior is not None)
+        if len(ids) < 4:
+            return _failed(
+                "no landmarks visible from the retrieved keyframes or the prior", facts
+            )
+        lm_desc, qi, li = self._match(desc, ids, timer)
+        facts.update(num_candidates=len(ids), num_matches=len(qi))
+        if len(qi) < self.options.min_inliers:
+            return _failed(
+                f"{len(qi)} matches, fewer than min_inliers "
+                f"{self.options.min_inliers}: an unmapped or textureless view",
+                facts,
+            )
+        pnp, pq, pl = self._pose(kp, desc, lm_desc, ids, cam, qi, li, timer)
+        facts["num_matches"] = len(pq)
+        with timer.stage("accept"):
+            verdict = assess(
+                pnp, kp[pq], ids[pl], self._xyz, cam, self._accept, self._pnp,
+                keyframes=self._kf_index,
+                retrieved=retrieved if prior is None else None,
+                first_points2d=kp[qi], first_landmark_ids=ids[li],
+            )  # fmt: skip
+        rows = np.c_[kp[pq], ids[pl], pnp.inlier_mask].astype(np.float32)
+        return _judged(pnp, verdict, rows, facts, (float(angle_deg), float(scale)))
+
+    def _extract(
+        self,
+        image: np.ndarray,
+        angle_deg: float,
+        scale: float,
+        n_kp: int,
+        timer: _Timer,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(keypoints, descriptors) of the warped query, the best ``n_kp``."""
         with timer.stage("extract"):
             feats: Features = (
                 extract_warped(self._extractor, image, angle_deg, scale)
                 if (angle_deg, scale) != (0.0, 1.0)
                 else self._extractor(image)
             )
-        kp, desc = feats.keypoints[:n_kp], feats.descriptors[:n_kp]
+        return feats.keypoints[:n_kp], feats.descriptors[:n_kp]
 
-        def fail(reason: str, **kw) -> LocalizeResult:
-            return LocalizeResult(
-                False,
-                np.eye(4),
-                num_keypoints=len(kp),
-                reason=reason,
-                degraded=degraded,
-                **kw,
-            )
-
-        if len(kp) < 4:
-            return fail("too few keypoints: the image is textureless or blank")
-        retrieved, ids = self._candidates(desc, cam, prior, n_cand, timer)
-        if len(ids) < 4:
-            return fail(
-                "no landmarks visible from the retrieved keyframes or the prior",
-                retrieved=retrieved,
-                used_prior=prior is not None,
-            )
+    def _match(
+        self, desc: np.ndarray, ids: np.ndarray, timer: _Timer
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(candidates' descriptors, query indices, candidate indices): the
+        nearest-neighbour matches best first, as PROSAC samples them
+        (``LocalizerOptions.prosac_order``)."""
+        o = self.options
         with timer.stage("decode"):
             lm_desc = self._descriptors(ids)
         with timer.stage("match"):
             m = match_descriptors(
                 desc,
                 lm_desc,
-                mutual=self.options.mutual,
-                ratio=self.options.ratio_test,
-                min_similarity=self.options.min_similarity,
+                mutual=o.mutual,
+                ratio=o.ratio_test,
+                min_similarity=o.min_similarity,
             )
-            # best first: PROSAC samples from the top of the list
-            quality = (
-                m.margin if self.options.prosac_order == "margin" else m.similarity
-            )
+            quality = m.margin if o.prosac_order == "margin" else m.similarity
             order = np.argsort(-quality, kind="stable")
-            qi, li = m.query[order], m.landmark[order]
-        common = {
-            "num_keypoints": len(kp),
-            "num_candidates": len(ids),
-            "num_matches": len(qi),
-            "retrieved": retrieved,
-            "used_prior": prior is not None,
-        }
-        if len(qi) < self.options.min_inliers:
-            return fail(
-                f"{len(qi)} matches, fewer than min_inliers "
-                f"{self.options.min_inliers}: an unmapped or textureless view",
-                **{k: v for k, v in common.items() if k != "num_keypoints"},
-            )
+        return lm_desc, m.query[order], m.landmark[order]
+
+    def _pose(self, kp, desc, lm_desc, ids, cam, qi, li, timer):
+        """(pose, query indices, candidate indices): PnP on the matches; from a pose
+        with ``min_inliers`` inliers, guided re-matching (``guided_radius_px``) and
+        the better of the two poses with its matches."""
         o = self.options
-        qi0, li0 = qi, li  # first-round matches: the second hypothesis runs on them
         with timer.stage("pnp"):
-            pnp = estimate_pose(
-                kp[qi],
-                self._xyz[ids[li]],
-                cam,
-                self._pnp,
-            )
+            pnp = estimate_pose(kp[qi], self._xyz[ids[li]], cam, self._pnp)
         if o.guided_radius_px > 0 and pnp.success and pnp.num_inliers >= o.min_inliers:
             with timer.stage("guided"):
                 pnp, qi, li = self._guided(pnp, qi, li, kp, desc, lm_desc, ids, cam)
-            common["num_matches"] = len(qi)
-        rows = np.c_[kp[qi], ids[li], pnp.inlier_mask].astype(np.float32)
-        with timer.stage("accept"):
-            verdict = assess(
-                pnp, kp[qi], ids[li], self._xyz, cam, self._accept, self._pnp,
-                keyframes=self._kf_index,
-                retrieved=retrieved if prior is None else None,
-                first_points2d=kp[qi0], first_landmark_ids=ids[li0],
-            )  # fmt: skip
-        judged = {
-            "confidence": verdict.confidence,
-            "ambiguous": verdict.ambiguous,
-            "evidence": verdict.evidence,
-            "hypothesis_from_world": pnp.cam_from_world if pnp.success else None,
-        }
-        if verdict.reason:
-            return fail(
-                verdict.reason,
-                **{k: v for k, v in common.items() if k != "num_keypoints"},
-                num_inliers=pnp.num_inliers,
-                reprojection_error_px=pnp.reprojection_error_px,
-                inliers=rows,
-                **judged,
-            )
-        return LocalizeResult(
-            True,
-            pnp.cam_from_world,
-            num_inliers=pnp.num_inliers,
-            reprojection_error_px=pnp.reprojection_error_px,
-            reason="degraded: budgets cut keypoints/candidates" if degraded else "",
-            degraded=degraded,
-            inliers=rows,
-            query_warp=(float(angle_deg), float(scale)),
-            **common,
-            **judged,
-        )
+        return pnp, qi, li
 
     def _candidates(
         self,
@@ -780,8 +812,8 @@ class Localizer:
             return res
         total = res.timings_ms.get("total", 0.0)
         tunable = total - res.timings_ms.get("extract", 0.0)
-        if total > budget and tunable > 0.25 * budget:
-            self._scale = max(0.25, self._scale * 0.8)
-        elif total < 0.7 * budget and self._scale < 1.0:
-            self._scale = min(1.0, self._scale / 0.8)
+        if total > budget and tunable > _TUNABLE_SHARE * budget:
+            self._scale = max(_MIN_SCALE, self._scale * _SCALE_STEP)
+        elif total < _RECOVER_BELOW * budget and self._scale < 1.0:
+            self._scale = min(1.0, self._scale / _SCALE_STEP)
         return res
