@@ -19,19 +19,12 @@ from splatloc_train.gaussians.features import (
     fit_alpha_features,
     pca_decoder,
 )
-from splatloc_train.gaussians.model import GaussianModel
-from splatloc_train.gaussians.train import (
-    GaussianTrainConfig,
-    evaluate_renders,
-    learned_scores,
-    psnr,
-    read_gaussians_ply,
-    render_views,
-    save_render_comparison,
-    ssim,
-    train_gaussians,
-    write_gaussians_ply,
-)
+from splatloc_train.gaussians.figures import save_render_comparison
+from splatloc_train.gaussians.metrics import psnr, ssim
+from splatloc_train.gaussians.model import GaussianModel, learned_scores
+from splatloc_train.gaussians.ply import read_gaussians_ply, write_gaussians_ply
+from splatloc_train.gaussians.renders import evaluate_renders, render_views
+from splatloc_train.gaussians.train import GaussianTrainConfig, train_gaussians
 
 CAM = Camera(50.0, 50.0, 31.5, 23.5, 64, 48)
 UP = np.array([0.0, -1.0, 0.0])

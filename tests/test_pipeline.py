@@ -134,7 +134,7 @@ def test_decoder_graph_matches_the_field(e2e_workspace, e2e_map):
 
 def test_inspect_and_export_cli(e2e_workspace, e2e_map, tmp_path):
     from splatloc_export.cli import main as export_main
-    from splatloc_train.gaussians.train import read_gaussians_ply
+    from splatloc_train.gaussians.ply import read_gaussians_ply
 
     out = subprocess.run(
         [sys.executable, "-m", "splatloc_rt.inspect_cli", str(e2e_map)],

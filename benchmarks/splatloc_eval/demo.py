@@ -438,7 +438,7 @@ def gaussian_summary(out: Path, spaces: dict[str, Path], variants) -> list[dict]
     key-Gaussian scales, and the fit of the alpha-blended features (all from the
     workspace's stage records and PLY); the first preset's render comparison is
     copied into the report."""
-    from splatloc_train.gaussians.train import read_gaussians_ply
+    from splatloc_train.gaussians.ply import read_gaussians_ply
     from splatloc_train.workspace import Workspace
 
     rows, seen = [], set()

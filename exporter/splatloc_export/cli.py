@@ -38,7 +38,7 @@ def emit_ply(ws: Workspace, path: Path) -> str:
     import torch
 
     from splatloc_train.gaussians.model import SH_C0, GaussianModel
-    from splatloc_train.gaussians.train import write_gaussians_ply
+    from splatloc_train.gaussians.ply import write_gaussians_ply
     from splatloc_train.workspace import write_bytes
 
     if ws.path("gaussians.ply").exists():

@@ -534,15 +534,11 @@ def _dense_keyframes(run: _Run, what: str):
 def _gaussians(run: _Run) -> dict[str, Any]:
     """Train the Gaussians on the keyframes, save them, and render held-out test
     views."""
-    from .gaussians.train import (
-        PRESETS as GAUSSIAN_PRESETS,
-    )
-    from .gaussians.train import (
-        render_views,
-        save_render_comparison,
-        train_gaussians,
-        write_gaussians_ply,
-    )
+    from .gaussians.figures import save_render_comparison
+    from .gaussians.ply import write_gaussians_ply
+    from .gaussians.renders import render_views
+    from .gaussians.train import PRESETS as GAUSSIAN_PRESETS
+    from .gaussians.train import train_gaussians
 
     cfg = run.config
     if cfg.gaussians is None:
@@ -594,8 +590,8 @@ def _test_view_metrics(
     model: Any, test: Sequence, frames: int = 10
 ) -> tuple[dict, list]:
     """Rendering metrics of ``model`` on ``frames`` evenly spread valid test frames
-    (:func:`~splatloc_train.gaussians.train.evaluate_renders`), and those frames."""
-    from .gaussians.train import evaluate_renders
+    (:func:`~splatloc_train.gaussians.renders.evaluate_renders`), and those frames."""
+    from .gaussians.renders import evaluate_renders
 
     pick = np.linspace(0, len(test) - 1, min(frames, len(test))).astype(int)
     views = [test[int(i)] for i in pick if test.valid[int(i)]]
@@ -607,7 +603,8 @@ def _gaussian_features(run: _Run) -> dict[str, Any]:
     """Fit the alpha-blended latent of every Gaussian to the keyframes' dense
     descriptor maps (block means at the fitting resolution, renormalised)."""
     from .gaussians.features import fit_alpha_features
-    from .gaussians.train import downscaled_camera, pixel_blocks, read_gaussians_ply
+    from .gaussians.imaging import downscaled_camera, pixel_blocks
+    from .gaussians.ply import read_gaussians_ply
 
     cfg = run.config
     if cfg.gaussians is None:
@@ -647,7 +644,7 @@ def load_alpha_features(ws: Workspace) -> tuple[Any, Any]:
     """(Gaussian model, alpha features) of a workspace whose Gaussians were
     trained."""
     from .gaussians.features import AlphaFeatures
-    from .gaussians.train import read_gaussians_ply
+    from .gaussians.ply import read_gaussians_ply
 
     rec = ws.stage_record("gaussian_features")
     if rec.get("skipped"):
@@ -714,7 +711,8 @@ def _landmarks(run: _Run) -> dict[str, Any]:
     if cfg.landmark_score == "spawn":
         sig = kp["score"][cand]
     else:
-        from .gaussians.train import learned_scores, read_gaussians_ply
+        from .gaussians.model import learned_scores
+        from .gaussians.ply import read_gaussians_ply
 
         model = read_gaussians_ply(run.ws.path("gaussians.ply"))
         sig = learned_scores(model, kp["xyz"][cand])

@@ -29,9 +29,9 @@ from splatloc_rt.camera import Camera
 from splatloc_rt.cli_support import progress as progress_bar
 from splatloc_rt.geometry import invert_pose, transform_points
 
-from .model import GaussianModel
+from .imaging import downscaled_camera
+from .model import GaussianModel, nearest_key_gaussians
 from .raster import Backend, rasterize
-from .train import downscaled_camera, nearest_key_gaussians
 
 
 @dataclass(frozen=True)

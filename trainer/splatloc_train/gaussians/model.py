@@ -255,3 +255,29 @@ class GaussianModel(torch.nn.Module):
         out = {"rgb": render[..., :3], "score": render[..., 3:], "depth": depth}
         out["alpha"] = alpha
         return out, info
+
+
+def nearest_key_gaussians(model: GaussianModel, points: np.ndarray) -> np.ndarray:
+    """Row of the key Gaussian nearest to each point [N, 3] (the one spawned there,
+    for key points of the same keyframes): how a landmark finds its Gaussian."""
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
+        raise ValueError(f"points must be a finite [N, 3] array, got {pts.shape}")
+    key = np.flatnonzero(model.is_key.numpy())
+    if len(key) == 0:
+        raise ValueError(
+            "the model has no key Gaussians: train it on frames whose "
+            "score maps pass key_score_threshold"
+        )
+    _, nn = cKDTree(model.means.detach().numpy()[key]).query(pts)
+    return key[nn]
+
+
+def learned_scores(model: GaussianModel, points: np.ndarray) -> np.ndarray:
+    """Learned landmark score (sigmoid of the score logit, in [0, 1]) of the key
+    Gaussian nearest to each point [N, 3]."""
+    rows = nearest_key_gaussians(model, points)
+    with torch.no_grad():
+        return torch.sigmoid(model.score_logits[rows]).numpy().astype(np.float32)

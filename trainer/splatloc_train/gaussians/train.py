@@ -1,4 +1,4 @@
-"""Training the Gaussian map: incremental keyframes, losses, densification, evaluation.
+"""Training the Gaussian map: incremental keyframes, losses, densification.
 
 SplatLoc's schedule (the official ``train_gaussians.py``, MonoGS style): keyframes
 join one by one (:meth:`GaussianModel.add_frame`: key Gaussians at every pixel whose
@@ -27,9 +27,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -38,8 +36,9 @@ from splatloc_rt.camera import Camera
 from splatloc_rt.cli_support import progress as progress_bar
 from splatloc_rt.geometry import invert_pose, is_rigid
 
-from ..workspace import atomic_path
-from .model import PARAM_NAMES, GaussianInitConfig, GaussianModel
+from .imaging import downscaled_camera, pixel_blocks
+from .metrics import ssim_torch
+from .model import GaussianInitConfig, GaussianModel
 from .project import quat_to_rotmat
 from .raster import Backend, RasterInfo
 
@@ -241,22 +240,6 @@ def _check_frames(frames: Sequence[FrameTuple], camera: Camera) -> None:
             raise ValueError(f"frames[{i}] score must be finite and in [0, 1]")
 
 
-def downscaled_camera(camera: Camera, s: int) -> Camera:
-    """The camera of images cropped to a multiple of ``s`` and shrunk by ``s``."""
-    w, h = camera.width // s, camera.height // s
-    if w < 16 or h < 16:
-        raise ValueError(f"downscale {s} leaves {w}x{h} pixels; use a smaller one")
-    cropped = Camera(camera.fx, camera.fy, camera.cx, camera.cy, w * s, h * s)
-    return cropped.scaled(w, h)
-
-
-def pixel_blocks(a: np.ndarray, s: int) -> np.ndarray:
-    """[h, w, s*s, ...] view of the s x s blocks of ``a`` (cropped to fit)."""
-    h, w = a.shape[0] // s, a.shape[1] // s
-    b = a[: h * s, : w * s].reshape(h, s, w, s, *a.shape[2:])
-    return np.moveaxis(b, 2, 1).reshape(h, w, s * s, *a.shape[2:])
-
-
 def _prepare(f: FrameTuple, cfg: GaussianTrainConfig) -> _View:
     rgb, depth, T_wc, score = f
     s = cfg.downscale
@@ -285,71 +268,6 @@ def _scene_extent(views: Sequence[_View]) -> float:
     return max(radius, float(np.median(depths)) if len(depths) else 1.0)
 
 
-def _gauss_kernel(size: int = 11, sigma: float = 1.5) -> torch.Tensor:
-    x = torch.arange(size, dtype=torch.float32) - (size - 1) / 2
-    g = torch.exp(-(x**2) / (2 * sigma**2))
-    return g / g.sum()
-
-
-_SSIM_KERNEL = _gauss_kernel()
-
-
-def _ssim_torch(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """Mean SSIM of [H, W, C] images in [0, 1]: 11-tap Gaussian window (sigma 1.5),
-    K = (0.01, 0.03), statistics over the valid (unpadded) region, which is
-    scikit-image's ``structural_similarity(gaussian_weights=True,
-    use_sample_covariance=False, data_range=1)``."""
-    c = x.shape[-1]
-    stack = torch.cat([x, y, x * x, y * y, x * y], dim=-1).permute(2, 0, 1)[None]
-    k = _SSIM_KERNEL.to(x)
-    f = F.conv2d(stack, k.view(1, 1, -1, 1).expand(5 * c, 1, -1, 1), groups=5 * c)
-    f = F.conv2d(f, k.view(1, 1, 1, -1).expand(5 * c, 1, 1, -1), groups=5 * c)
-    mx, my, xx, yy, xy = f[0].split(c)
-    c1, c2 = 0.01**2, 0.03**2
-    vx, vy, cov = xx - mx * mx, yy - my * my, xy - mx * my
-    num = (2 * mx * my + c1) * (2 * cov + c2)
-    return (num / ((mx * mx + my * my + c1) * (vx + vy + c2))).mean()
-
-
-def _as_unit_float(a: np.ndarray, name: str) -> np.ndarray:
-    a = np.asarray(a)
-    if a.dtype == np.uint8:
-        return a.astype(np.float64) / 255.0
-    if a.dtype.kind != "f":
-        raise ValueError(f"{name} must be uint8 or float in [0, 1], got {a.dtype}")
-    return a.astype(np.float64)
-
-
-def _pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    x, y = _as_unit_float(a, "a"), _as_unit_float(b, "b")
-    if x.shape != y.shape or x.ndim not in (2, 3):
-        raise ValueError(
-            f"a and b must be HxW or HxWxC of one shape, got {x.shape} and {y.shape}"
-        )
-    return x, y
-
-
-def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    """Peak signal-to-noise ratio in dB (peak 1, or 255 for uint8); inf if equal."""
-    x, y = _pair(a, b)
-    mse = float(np.mean((x - y) ** 2))
-    return math.inf if mse == 0 else -10.0 * math.log10(mse)
-
-
-def ssim(a: np.ndarray, b: np.ndarray) -> float:
-    """Mean SSIM (see :func:`_ssim_torch`); 1.0 for identical images."""
-    x, y = _pair(a, b)
-    if min(x.shape[:2]) < len(_SSIM_KERNEL):
-        raise ValueError(
-            f"images must be at least {len(_SSIM_KERNEL)} px on each "
-            f"side for SSIM, got {x.shape[:2]}"
-        )
-    x = x if x.ndim == 3 else x[..., None]
-    y = y if y.ndim == 3 else y[..., None]
-    with torch.no_grad():
-        return float(_ssim_torch(torch.from_numpy(x), torch.from_numpy(y)))
-
-
 def _loss_terms(
     out: dict[str, torch.Tensor], view: _View, model: GaussianModel, delta: float
 ) -> dict[str, torch.Tensor]:
@@ -364,7 +282,7 @@ def _loss_terms(
         reg = model.log_scales.sum() * 0.0
     return {
         "l1": (out["rgb"] - view.rgb).abs().mean(),
-        "ssim": _ssim_torch(out["rgb"], view.rgb),
+        "ssim": ssim_torch(out["rgb"], view.rgb),
         "depth": ((blended_depth - view.depth).abs() * valid).sum()
         / valid.sum().clamp(min=1.0),
         "score": F.binary_cross_entropy(score, view.score),
@@ -633,269 +551,4 @@ def train_gaussians(
         iterations=tr.iteration,
         history=tuple(tr.history),
         phase_seconds={**tr.times, **phases},
-    )
-
-
-def nearest_key_gaussians(model: GaussianModel, points: np.ndarray) -> np.ndarray:
-    """Row of the key Gaussian nearest to each point [N, 3] (the one spawned there,
-    for key points of the same keyframes): how a landmark finds its Gaussian."""
-    from scipy.spatial import cKDTree
-
-    pts = np.asarray(points, np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
-        raise ValueError(f"points must be a finite [N, 3] array, got {pts.shape}")
-    key = np.flatnonzero(model.is_key.numpy())
-    if len(key) == 0:
-        raise ValueError(
-            "the model has no key Gaussians: train it on frames whose "
-            "score maps pass key_score_threshold"
-        )
-    _, nn = cKDTree(model.means.detach().numpy()[key]).query(pts)
-    return key[nn]
-
-
-def learned_scores(model: GaussianModel, points: np.ndarray) -> np.ndarray:
-    """Learned landmark score (sigmoid of the score logit, in [0, 1]) of the key
-    Gaussian nearest to each point [N, 3]."""
-    rows = nearest_key_gaussians(model, points)
-    with torch.no_grad():
-        return torch.sigmoid(model.score_logits[rows]).numpy().astype(np.float32)
-
-
-def render_views(
-    model: GaussianModel,
-    camera: Camera,
-    T_wc_list: Sequence[np.ndarray],
-    backend: Backend = "auto",
-) -> list[dict[str, np.ndarray]]:
-    """Render each camera-to-world pose: rgb uint8 HxWx3, depth float32 HxW (0 where
-    alpha < 0.5), score float32 HxW (alpha-blended), alpha float32 HxW."""
-    views = []
-    with torch.no_grad():
-        for i, T_wc in enumerate(T_wc_list):
-            if not is_rigid(T_wc, atol=1e-4):
-                raise ValueError(f"T_wc_list[{i}] must be a finite rigid 4x4 pose")
-            viewmat = invert_pose(np.asarray(T_wc, np.float64)).astype(np.float32)
-            out, _ = model.render(viewmat, camera, backend)
-            alpha = out["alpha"][..., 0].numpy()
-            views.append(
-                {
-                    "rgb": (out["rgb"].clamp(0, 1) * 255).round().byte().numpy(),
-                    "depth": np.where(
-                        alpha >= 0.5, out["depth"][..., 0].numpy(), 0.0
-                    ).astype(np.float32),
-                    "score": out["score"][..., 0].numpy().astype(np.float32),
-                    "alpha": alpha.astype(np.float32),
-                }
-            )
-    return views
-
-
-def evaluate_renders(
-    model: GaussianModel,
-    camera: Camera,
-    frames: Sequence[tuple[np.ndarray, np.ndarray]],
-) -> dict:
-    """PSNR and SSIM of renders at (rgb, T_wc) test frames against their images,
-    averaged over frames (LPIPS is not computed: its network weights cannot be
-    fetched here). ``psnr_observed`` counts only pixels the model covers (rendered
-    alpha >= 0.5, ``observed_fraction`` of them): test views that see surfaces no
-    training view saw render black there."""
-    if len(frames) == 0:
-        raise ValueError("frames is empty: pass (rgb, T_wc) test frames")
-    for i, (rgb, _) in enumerate(frames):
-        camera.check_image(rgb, f"frames[{i}] rgb")
-    renders = render_views(model, camera, [T for _, T in frames])
-    pairs = list(zip(renders, frames, strict=True))
-    p = [psnr(r["rgb"], rgb) for r, (rgb, _) in pairs]
-    s = [ssim(r["rgb"], rgb) for r, (rgb, _) in pairs]
-    seen = [r["alpha"] >= 0.5 for r, _ in pairs]
-    po = [
-        psnr(r["rgb"][m], rgb[m]) if m.any() else math.nan
-        for (r, (rgb, _)), m in zip(pairs, seen, strict=True)
-    ]
-    return {
-        "psnr": float(np.mean(p)),
-        "ssim": float(np.mean(s)),
-        "psnr_observed": float(np.nanmean(po))
-        if not np.all(np.isnan(po))
-        else math.nan,
-        "observed_fraction": float(np.mean([m.mean() for m in seen])),
-        "psnr_per_frame": p,
-        "ssim_per_frame": s,
-        "frames": len(frames),
-    }
-
-
-def _score_colourbar(height: int, width: int, size: float) -> np.ndarray:
-    """RGB strip: the viridis scale from 1 (top) to 0 (bottom) with tick labels."""
-    ramp = np.linspace(255, 0, height)[:, None].repeat(max(8, width // 3), 1)
-    bar = cv2.applyColorMap(np.rint(ramp).astype(np.uint8), cv2.COLORMAP_VIRIDIS)
-    strip = np.full((height, width, 3), 255, np.uint8)
-    strip[:, : bar.shape[1]] = bar[..., ::-1]
-    font, scale = cv2.FONT_HERSHEY_SIMPLEX, 0.6 * size
-    thick = max(1, round(size))
-    for value in (1.0, 0.5, 0.0):
-        y = int(np.clip((1 - value) * (height - 1) + 6 * size, 18 * size, height - 8))
-        cv2.putText(strip, f"{value:g}", (bar.shape[1] + 3, y), font, scale,
-                    (0, 0, 0), thick, cv2.LINE_AA)  # fmt: skip
-    return strip
-
-
-def save_render_comparison(
-    path: Path | str,
-    renders: Sequence[dict[str, np.ndarray]],
-    images: Sequence[np.ndarray],
-) -> None:
-    """PNG with a header naming the columns, then one row per frame: render |
-    ground truth | rendered landmark score (viridis, with its colour bar), the render
-    labelled with its PSNR/SSIM. Written atomically."""
-    if len(renders) != len(images) or not renders:
-        raise ValueError(
-            f"renders and images must be non-empty and of one length, "
-            f"got {len(renders)} and {len(images)}"
-        )
-    rows = []
-    w = np.shape(images[0])[1]
-    size = max(w / 640, 0.75)  # legible from 160 px wide up
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    bar_w = int(60 * size)
-    for r, gt in zip(renders, images, strict=True):
-        if r["rgb"].shape != np.shape(gt):
-            raise ValueError(f"render {r['rgb'].shape} and image {np.shape(gt)} differ")
-        heat = cv2.applyColorMap(
-            np.rint(np.clip(r["score"], 0, 1) * 255).astype(np.uint8),
-            cv2.COLORMAP_VIRIDIS,
-        )[..., ::-1]
-        render = np.array(r["rgb"], dtype=np.uint8, copy=True)  # labelled below
-        text = f"{psnr(render, gt):.2f} dB  SSIM {ssim(render, gt):.3f}"
-        for colour, width in (((0, 0, 0), 3), ((255, 255, 255), 1)):
-            thick = max(1, round(width * size))
-            org = (4, int(4 + 22 * size))
-            cv2.putText(render, text, org, font, 0.6 * size, colour, thick, cv2.LINE_AA)
-        bar = _score_colourbar(render.shape[0], bar_w, size)
-        rows.append(np.concatenate([render, gt, heat, bar], axis=1))
-    body = np.concatenate(rows, axis=0)
-    header = np.full((int(34 * size), body.shape[1], 3), 255, np.uint8)
-    titles = ("render", "ground truth", "landmark score (rendered, 0-1)")
-    for k, title in enumerate(titles):
-        cv2.putText(header, title, (k * w + 6, int(24 * size)), font, 0.75 * size,
-                    (0, 0, 0), max(1, round(size)), cv2.LINE_AA)  # fmt: skip
-    ok, png = cv2.imencode(".png", np.concatenate([header, body], axis=0)[..., ::-1])
-    if not ok:
-        raise ValueError(f"could not encode {path} as PNG")
-    with atomic_path(Path(path)) as tmp:
-        tmp.write_bytes(png.tobytes())
-
-
-SH_DEGREE = 3
-"""Spherical-harmonics degree the PLY declares: the reference 3DGS loader
-(``GaussianModel.load_ply``) asserts ``3 * (degree + 1) ** 2 - 3`` ``f_rest_*``
-properties, 45 at its default degree 3. Ours are view-independent (degree 0), so the
-45 higher-order coefficients are written as zeros: standard viewers open the file and
-show the same colours."""
-
-_PLY_HEAD = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
-_PLY_REST = [f"f_rest_{i}" for i in range(3 * (SH_DEGREE + 1) ** 2 - 3)]
-_PLY_BASE = (
-    _PLY_HEAD
-    + _PLY_REST
-    + ["opacity"]
-    + [f"scale_{i}" for i in range(3)]
-    + [f"rot_{i}" for i in range(4)]
-)
-_PLY_EXTRA = ["landmark_score", "spawn_score", "is_key"]
-_PLY_REQUIRED = [n for n in _PLY_BASE if not n.startswith(("nx", "ny", "nz", "f_rest"))]
-
-
-def write_gaussians_ply(model: GaussianModel, path: Path | str) -> None:
-    """INRIA 3DGS PLY, binary little-endian float32: x y z nx ny nz f_dc_0..2
-    f_rest_0..44 (zeros: SH degree 3 declared, degree 0 used) opacity (logit)
-    scale_0..2 (log) rot_0..3 (w, x, y, z), then ``landmark_score`` (learned, in
-    [0, 1]), ``spawn_score`` (the marker) and ``is_key`` (0 / 1). Atomic."""
-    n = len(model)
-    with torch.no_grad():
-        cols = np.concatenate(
-            [
-                model.means.numpy(),
-                np.zeros((n, 3), np.float32),
-                model.sh0.numpy(),
-                np.zeros((n, len(_PLY_REST)), np.float32),
-                model.opacity_logits.numpy()[:, None],
-                model.log_scales.numpy(),
-                model.quats.numpy(),
-                torch.sigmoid(model.score_logits).numpy()[:, None],
-                model.marker.numpy()[:, None],
-                model.is_key.numpy()[:, None].astype(np.float32),
-            ],
-            axis=1,
-        ).astype("<f4")
-    names = _PLY_BASE + _PLY_EXTRA
-    header = "\n".join(
-        ["ply", "format binary_little_endian 1.0", f"element vertex {n}"]
-        + [f"property float {k}" for k in names]
-        + ["end_header\n"]
-    )
-    with atomic_path(Path(path)) as tmp:
-        tmp.write_bytes(header.encode("ascii") + cols.tobytes())
-
-
-def read_gaussians_ply(path: Path | str) -> GaussianModel:
-    """A model from a 3DGS PLY, columns read by name: ours (:func:`write_gaussians_ply`)
-    or any binary little-endian float32 file in the INRIA layout (any SH degree; the
-    higher-order coefficients are dropped, our model is view-independent). Without
-    our extra columns every Gaussian is a non-key one with score 0.5 and marker 0.
-    Learned scores go back through a float64 logit, so saturated ones come back
-    clipped to 1e-7."""
-    raw = Path(path).read_bytes()
-    end = raw.find(b"end_header\n")
-    if not raw.startswith(b"ply\n") or end < 0:
-        raise ValueError(f"{path}: not a PLY file")
-    lines = raw[:end].decode("ascii", "replace").splitlines()
-    if lines[1] != "format binary_little_endian 1.0":
-        raise ValueError(f"{path}: expected binary_little_endian, got {lines[1]!r}")
-    elements = [ln.split() for ln in lines if ln.startswith("element ")]
-    if len(elements) != 1 or elements[0][1] != "vertex":
-        raise ValueError(f"{path}: expected one 'vertex' element, got {elements}")
-    n = int(elements[0][2])
-    props = [ln.split() for ln in lines if ln.startswith("property ")]
-    if any(p[1] != "float" for p in props):
-        bad = [p[-1] for p in props if p[1] != "float"]
-        raise ValueError(f"{path}: properties {bad} are not float32")
-    names = [p[2] for p in props]
-    missing = [k for k in _PLY_REQUIRED if k not in names]
-    if missing:
-        raise ValueError(f"{path}: not a 3DGS PLY, it lacks {missing}")
-    body = raw[end + len(b"end_header\n") :]
-    if len(body) != 4 * n * len(names):
-        raise ValueError(f"{path}: truncated ({len(body)} bytes for {n} vertices)")
-    v = np.frombuffer(body, [(k, "<f4") for k in names], count=n)
-
-    def cols(*keys: str) -> np.ndarray:
-        return np.stack([v[k] for k in keys], axis=1).astype(np.float32)
-
-    def col(key: str, default: float) -> np.ndarray:
-        if key in names:
-            return v[key].astype(np.float32)
-        return np.full(n, default, np.float32)
-
-    score = np.clip(col("landmark_score", 0.5).astype(np.float64), 1e-7, 1 - 1e-7)
-    params = dict(
-        zip(
-            PARAM_NAMES,
-            [
-                cols("x", "y", "z"),
-                cols(*(f"rot_{i}" for i in range(4))),
-                cols(*(f"scale_{i}" for i in range(3))),
-                col("opacity", 0.0),
-                cols("f_dc_0", "f_dc_1", "f_dc_2"),
-                np.log(score / (1 - score)).astype(np.float32),
-            ],
-            strict=True,
-        )
-    )
-    return GaussianModel.from_tensors(
-        is_key=torch.from_numpy(col("is_key", 0.0) > 0.5),
-        marker=torch.from_numpy(col("spawn_score", 0.0)),
-        **{k: torch.from_numpy(np.ascontiguousarray(x)) for k, x in params.items()},
     )
