@@ -76,3 +76,22 @@ def test_fork_shares_finished_stages(tmp_path):
     assert Workspace.open(tmp_path / "fork").stage_done("observe", {"a": 1})
     with pytest.raises(WorkspaceError, match="exists"):
         ws.fork(tmp_path / "fork", ("observe",))
+
+
+def test_the_query_extractor_is_the_one_the_workspace_recorded(tmp_path):
+    # a workspace trained with other pyramid levels or keypoint counts must not
+    # get the exporter's own defaults (query and keyframe descriptors would differ)
+    from splatloc_export.export import query_extractor
+
+    ws = Workspace.create(tmp_path / "ws", {"dataset": "x"})
+    observe = {
+        "extractor": "aliked-t16",
+        "extractor_scales": [1.0, 0.75, 0.5],
+        "retrieval_keypoints": 300,
+    }
+    ws.mark_done("observe", observe, [])
+    assert query_extractor(ws) == ("aliked-t16", (1.0, 0.75, 0.5), 300)
+    del observe["extractor_scales"]
+    ws.mark_done("observe", observe, [])
+    with pytest.raises(WorkspaceError, match=r"does not record \['extractor_scales'\]"):
+        query_extractor(ws)

@@ -105,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
         type=int,
         default=ExportConfig.max_keypoints,
         help="keypoints the query extractor returns at full resolution (each "
-        "pyramid level adds its share)",
+        "pyramid level adds its share; default: the workspace's "
+        "retrieval_keypoints, which its keyframes' descriptors were made from)",
     )
     p.add_argument(
         "--emit-ply",

@@ -29,7 +29,7 @@ from splatloc_rt.mapfile import (
     Retrieval,
     Scene,
 )
-from splatloc_train.workspace import Workspace
+from splatloc_train.workspace import Workspace, WorkspaceError
 
 from .pack import MapContents
 
@@ -65,12 +65,12 @@ class ExportConfig:
     ("alpha-rendered")."""
     extractor_size: tuple[int, int] | None = None
     """(width, height) of the extractor graph; None = the keyframes' image size."""
-    max_keypoints: int = 1024
+    max_keypoints: int | None = None
     """Keypoints the extractor graph returns at full resolution (each pyramid level
-    adds ``round(max_keypoints * scale)``)."""
-    extractor_scales: tuple[float, ...] = (1.0, 0.5)
-    """Pyramid levels of the query extractor: the half-resolution level matches
-    close-up queries (README, "Scale")."""
+    adds ``round(max_keypoints * scale)``). None: the workspace's
+    ``retrieval_keypoints``, the count its keyframes' global descriptors were made
+    from, so a query's is made alike. The network and its pyramid levels are never
+    chosen here: they are what the workspace recorded (:func:`query_extractor`)."""
 
     def __post_init__(self) -> None:
         for name, allowed in CHOICES.items():
@@ -79,11 +79,30 @@ class ExportConfig:
                     f"ExportConfig.{name} must be one of {', '.join(allowed)}, "
                     f"got {getattr(self, name)!r}"
                 )
-        if self.max_keypoints < 1:
-            raise ValueError("max_keypoints must be >= 1")
+        if self.max_keypoints is not None and self.max_keypoints < 1:
+            raise ValueError("ExportConfig.max_keypoints must be >= 1 or None")
 
 
 REQUIRED_STAGES = ("observe", "field", "landmarks", "keyframes")
+
+
+def query_extractor(ws: Workspace) -> tuple[str, tuple[float, ...], int]:
+    """(network, pyramid scales, keypoints per full-resolution level) of the
+    workspace's sparse extractor, as its ``observe`` stage recorded them: the query
+    extractor must be the same, or query and keyframe descriptors differ with no
+    error at all."""
+    config = ws.stage_record("observe")["config"]
+    missing = [
+        k for k in ("extractor", "extractor_scales", "retrieval_keypoints")
+        if k not in config
+    ]  # fmt: skip
+    if missing:
+        raise WorkspaceError(
+            f"workspace {ws.root}: its observe stage does not record {missing} "
+            "(an older splatloc-train); re-run splatloc-train into a new folder"
+        )
+    scales = tuple(float(s) for s in config["extractor_scales"])
+    return str(config["extractor"]), scales, int(config["retrieval_keypoints"])
 
 
 def workspace_hash(ws: Workspace) -> str:
@@ -114,7 +133,8 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
     cfg = config or ExportConfig()
     for name in REQUIRED_STAGES:
         ws.stage_record(name)  # names the missing stage and the fix
-    extractor_name = ws.stage_record("observe")["config"]["extractor"]
+    extractor_name, scales, recorded_keypoints = query_extractor(ws)
+    max_keypoints = cfg.max_keypoints or recorded_keypoints
     lm = ws.load_arrays("landmarks")
     kf = ws.load_arrays("keyframes")
     field = load_field(ws)
@@ -127,10 +147,10 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
         extractor_name,
         width=ew,
         height=eh,
-        max_keypoints=cfg.max_keypoints,
-        scales=cfg.extractor_scales,
+        max_keypoints=max_keypoints,
+        scales=scales,
     )
-    total_kp = sum(max(1, round(cfg.max_keypoints * s)) for s in cfg.extractor_scales)
+    total_kp = sum(max(1, round(max_keypoints * s)) for s in scales)
     extractor = ExtractorGraph(
         model=graph,
         model_name=extractor_name,

@@ -82,11 +82,14 @@ class TrainConfig:
     subsample: int = 64
     """One in this many of the other valid pixels spawns a (non-key) point."""
     retrieval_keypoints: int = 1024
-    """Sparse keypoints per keyframe whose descriptors form its global descriptor."""
+    """Sparse keypoints per keyframe (per full-resolution level) whose descriptors
+    form its global descriptor; ``splatloc-export`` gives the query extractor the
+    same count unless told otherwise."""
     extractor_scales: tuple[float, ...] = (1.0, 0.5)
-    """Pyramid levels of the sparse extractor; must equal the exported query
-    extractor's (``splatloc-export`` uses (1.0, 0.5)) so retrieval descriptors of
-    keyframes and queries are made alike."""
+    """Pyramid levels of the sparse extractor; ``splatloc-export`` builds the query
+    extractor with the levels the workspace recorded, so retrieval descriptors of
+    keyframes and queries are made alike. The half-resolution level matches
+    close-up queries (README, "Scale")."""
     codebook_size: int = 16
     """Retrieval codebook centroids (the global descriptor has size x D values)."""
     landmark_voxel: float = 0.02
