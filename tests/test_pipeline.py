@@ -67,7 +67,7 @@ def test_a_pickled_field_checkpoint_is_refused(e2e_workspace, tmp_path):
 
     import torch
 
-    from splatloc_train.train import load_field
+    from splatloc_train.artifacts import load_field
 
     ws_path = tmp_path / "ws"
     shutil.copytree(e2e_workspace[0], ws_path)
@@ -121,7 +121,7 @@ def test_exported_map_holds_the_workspace(e2e_scene, e2e_workspace, e2e_map):
 
 def test_decoder_graph_matches_the_field(e2e_workspace, e2e_map):
     from splatloc_export.onnx_decoder import run_decoder
-    from splatloc_train.train import load_field
+    from splatloc_train.artifacts import load_field
 
     field = load_field(Workspace.open(e2e_workspace[0]))
     with MapFile.open(e2e_map) as m:

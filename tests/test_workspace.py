@@ -95,3 +95,34 @@ def test_the_query_extractor_is_the_one_the_workspace_recorded(tmp_path):
     ws.mark_done("observe", observe, [])
     with pytest.raises(WorkspaceError, match=r"does not record \['extractor_scales'\]"):
         query_extractor(ws)
+
+
+def test_artifacts_check_what_they_write_and_read(tmp_path):
+    from splatloc_train.artifacts import Keyframes, Samples
+
+    ws = Workspace.create(tmp_path / "ws", {"dataset": "x"})
+    pts = np.zeros((5, 3), np.float32)
+    assert Samples(points=pts, descriptors=np.ones((5, 8), np.float16)).save(ws)
+    back = Samples.load(ws)
+    assert back.descriptors.dtype == np.float16 and back.points.shape == (5, 3)
+    with pytest.raises(WorkspaceError, match="descriptors has 4 along S"):
+        Samples(points=pts, descriptors=np.ones((4, 8), np.float16))
+    with pytest.raises(WorkspaceError, match="points holds NaN"):
+        Samples(points=pts + np.nan, descriptors=np.ones((5, 8), np.float16))
+    ws.save_arrays("samples", points=pts)  # a damaged file: one array missing
+    with pytest.raises(WorkspaceError, match=r"samples.npz holds \['points'\]"):
+        Samples.load(ws)
+    ws.save_arrays("samples", points=pts, descriptors=np.ones((5, 8), np.int8))
+    with pytest.raises(WorkspaceError, match="re-run `splatloc-train`"):
+        Samples.load(ws)
+    with pytest.raises(WorkspaceError, match="visible_offsets must be 2 row starts"):
+        Keyframes(
+            names=np.array(["a"]),
+            T_wc=np.eye(4)[None],
+            intrinsics=np.ones(4),
+            size=np.array([4, 4]),
+            global_descriptors=np.zeros((1, 8), np.float16),
+            codebook=np.zeros((2, 4), np.float32),
+            visible_offsets=np.array([0, 5], np.uint32),
+            visible_indices=np.zeros(3, np.uint32),
+        )

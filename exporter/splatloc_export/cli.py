@@ -37,6 +37,7 @@ def emit_ply(ws: Workspace, path: Path) -> str:
     (colour = saliency, blue to red), both in the INRIA 3DGS PLY layout."""
     import torch
 
+    from splatloc_train.artifacts import Landmarks
     from splatloc_train.gaussians.model import SH_C0, GaussianModel
     from splatloc_train.gaussians.ply import write_gaussians_ply
     from splatloc_train.workspace import write_bytes
@@ -44,17 +45,17 @@ def emit_ply(ws: Workspace, path: Path) -> str:
     if ws.path("gaussians.ply").exists():
         write_bytes(path, ws.path("gaussians.ply").read_bytes())
         return "gaussians"
-    lm = ws.load_arrays("landmarks")
-    n = len(lm["xyz"])
-    sal = lm["saliency"].astype(np.float64)
+    lm = Landmarks.load(ws)
+    n = len(lm.xyz)
+    sal = lm.saliency.astype(np.float64)
     s = (sal - sal.min()) / max(np.ptp(sal), 1e-9)
     rgb = np.stack([s, 0.3 + 0.4 * (1 - s), 1 - s], axis=1)
-    score = np.clip(lm["score"].astype(np.float64), 1e-4, 1 - 1e-4)
+    score = np.clip(lm.score.astype(np.float64), 1e-4, 1 - 1e-4)
     f32 = torch.float32
     model = GaussianModel.from_tensors(
         is_key=torch.ones(n, dtype=torch.bool),
-        marker=torch.as_tensor(lm["score"], dtype=f32),
-        means=torch.as_tensor(lm["xyz"], dtype=f32),
+        marker=torch.as_tensor(lm.score, dtype=f32),
+        means=torch.as_tensor(lm.xyz, dtype=f32),
         quats=torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1),
         log_scales=torch.full((n, 3), float(np.log(0.01))),
         opacity_logits=torch.full((n,), float(np.log(0.9 / 0.1))),

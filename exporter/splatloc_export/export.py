@@ -1,6 +1,7 @@
 """Workspace -> map contents -> ``.slmap`` bytes.
 
-The workspace is the only thing read: landmarks and their saliency, their
+The workspace is the only thing read, through its typed artifacts
+(:mod:`splatloc_train.artifacts`): landmarks and their saliency, their
 descriptors (baked from the fused feature volume by default, or from the distilled
 field or the Gaussians, ``ExportConfig.baked_from``) and/or the field as an ONNX
 decoder, the keyframe database and retrieval codebook. The query extractor graph
@@ -119,13 +120,8 @@ def workspace_hash(ws: Workspace) -> str:
 
 def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapContents:
     """Collect everything a map holds from a finished workspace."""
+    from splatloc_train import artifacts as art
     from splatloc_train.features.weights import WEIGHTS_SHA256
-    from splatloc_train.train import (
-        landmark_descriptors,
-        load_alpha_features,
-        load_field,
-        scene_box,
-    )
 
     from .onnx_decoder import export_decoder
     from .onnx_extractor import export_extractor
@@ -135,13 +131,13 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
         ws.stage_record(name)  # names the missing stage and the fix
     extractor_name, scales, recorded_keypoints = query_extractor(ws)
     max_keypoints = cfg.max_keypoints or recorded_keypoints
-    lm = ws.load_arrays("landmarks")
-    kf = ws.load_arrays("keyframes")
-    field = load_field(ws)
-    xyz = lm["xyz"].astype(np.float64)
-    lo, hi = scene_box(ws.load_arrays("surface")["vertices"])
+    lm = art.Landmarks.load(ws)
+    kf = art.Keyframes.load(ws)
+    field = art.load_field(ws)
+    xyz = lm.xyz.astype(np.float64)
+    lo, hi = art.Surface.load(ws).box()
     box_min, box_max = np.minimum(lo, xyz.min(0)), np.maximum(hi, xyz.max(0))
-    w, h = (int(x) for x in kf["size"])
+    w, h = (int(x) for x in kf.size)
     ew, eh = cfg.extractor_size or (w, h)
     graph = export_extractor(
         extractor_name,
@@ -162,44 +158,42 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
         pixel_type="uint8",
         channel_order="rgb",
     )
-    n_kf = len(kf["names"])
+    n_kf = len(kf.names)
     keyframes = Keyframes(
-        names=tuple(str(n) for n in kf["names"]),
-        camera_to_world=kf["T_wc"].astype(np.float64),
-        intrinsics=np.tile(kf["intrinsics"].astype(np.float64), (n_kf, 1)),
-        image_size=np.tile(kf["size"].astype(np.uint32), (n_kf, 1)),
-        global_descriptors=kf["global_descriptors"],
-        visible_offsets=kf["visible_offsets"],
-        visible_indices=kf["visible_indices"],
+        names=tuple(str(n) for n in kf.names),
+        camera_to_world=kf.T_wc.astype(np.float64),
+        intrinsics=np.tile(kf.intrinsics.astype(np.float64), (n_kf, 1)),
+        image_size=np.tile(kf.size.astype(np.uint32), (n_kf, 1)),
+        global_descriptors=kf.global_descriptors,
+        visible_offsets=kf.visible_offsets,
+        visible_indices=kf.visible_indices,
     )
     baked = decoder = None
     if cfg.descriptors in ("baked", "both"):
         if cfg.baked_from == "fused":
-            baked = landmark_descriptors(ws)
+            baked = art.landmark_descriptors(ws)
         elif cfg.baked_from == "field":
             baked = field.predict(xyz.astype(np.float32))
         elif cfg.baked_from == "alpha":
-            model, feats = load_alpha_features(ws)
+            model, feats = art.load_alpha_features(ws)
             baked = feats.at(model, xyz)
         else:
-            model, feats = load_alpha_features(ws)
-            view = ws.load_arrays("keypoints")["keyframe"][lm["point_index"]]
-            cam = Camera(
-                *(float(v) for v in kf["intrinsics"]), *(int(v) for v in kf["size"])
-            )
-            baked = feats.rendered_at(model, xyz, view, kf["T_wc"], cam)
+            model, feats = art.load_alpha_features(ws)
+            view = art.Keypoints.load(ws).keyframe[lm.point_index]
+            cam = Camera(*(float(v) for v in kf.intrinsics), *(int(v) for v in kf.size))
+            baked = feats.rendered_at(model, xyz, view, kf.T_wc, cam)
     if cfg.descriptors in ("decoder", "both"):
-        samples = ws.load_arrays("samples")["points"]
+        samples = art.Samples.load(ws).points
         on_surface = np.concatenate([samples, xyz.astype(np.float32)])
         decoder = DecoderGraph(export_decoder(field, on_surface), field.descriptor_dim)
     return MapContents(
         scene=Scene(box_min, box_max),
         landmark_xyz=xyz,
-        landmark_saliency=lm["saliency"].astype(np.float32),
-        landmark_score=lm["score"].astype(np.float32),
+        landmark_saliency=lm.saliency.astype(np.float32),
+        landmark_score=lm.score.astype(np.float32),
         extractor=extractor,
         keyframes=keyframes,
-        retrieval=Retrieval(kf["codebook"].astype(np.float32)),
+        retrieval=Retrieval(kf.codebook.astype(np.float32)),
         provenance=Provenance(
             toolkit_version=__version__,
             source_workspace_hash=workspace_hash(ws),

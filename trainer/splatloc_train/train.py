@@ -38,6 +38,16 @@ from splatloc_rt.cli_support import progress as progress_bar
 from splatloc_rt.memory import peak_resident_bytes
 from splatloc_rt.retrieval import vlad
 
+from .artifacts import (
+    GaussianFeatures,
+    Keyframes,
+    Keypoints,
+    Landmarks,
+    LandmarkViews,
+    Observations,
+    Samples,
+    Surface,
+)
 from .codebook import learn_codebook
 from .data import Dataset, Sequence
 from .features.extractor import AlikedExtractor
@@ -61,7 +71,7 @@ from .landmarks import (
     select_landmarks,
 )
 from .novel_views import NovelViewConfig, merge_descriptors, novel_view_descriptors
-from .workspace import Workspace, WorkspaceError, atomic_path
+from .workspace import Workspace, atomic_path
 
 
 @dataclass(frozen=True)
@@ -307,34 +317,30 @@ def _observe(run: _Run) -> dict[str, Any]:
     surface = volume.extract_surface()
     samples = volume.sample_surface(cfg.surface_samples, rng, surface)
     files = [
-        run.ws.save_arrays(
-            "keypoints",
+        Keypoints(
             xyz=np.concatenate([p.xyz for p, _ in pts]),
             score=np.concatenate([p.score for p, _ in pts]),
             is_key=np.concatenate([p.is_key for p, _ in pts]),
             uv=np.concatenate([p.uv for p, _ in pts]),
             keyframe=np.concatenate([k for _, k in pts]),
-        ),
-        run.ws.save_arrays(
-            "surface",
+        ).save(run.ws),
+        Surface(
             vertices=surface.vertices.astype(np.float32),
             faces=surface.faces.astype(np.int32),
             normals=surface.normals,
             descriptors=surface.descriptors.astype(np.float16),
             colors=surface.colors,
             valid=surface.valid,
-        ),
-        run.ws.save_arrays(
-            "samples",
+        ).save(run.ws),
+        Samples(
             points=samples.points.astype(np.float32),
             descriptors=samples.descriptors.astype(np.float16),
-        ),
-        run.ws.save_arrays(
-            "observations",
+        ).save(run.ws),
+        Observations(
             keyframe_index=kf.astype(np.int64),
             local_descriptors=np.concatenate(local),
             local_offsets=np.asarray(local_off, np.int64),
-        ),
+        ).save(run.ws),
     ]
     n_key = int(sum(p.is_key.sum() for p, _ in pts))
     return {
@@ -349,23 +355,17 @@ def _observe(run: _Run) -> dict[str, Any]:
     }
 
 
-def scene_box(points: np.ndarray, margin: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
-    """Axis-aligned box around the mapped points, grown by ``margin`` metres."""
-    p = np.asarray(points, np.float64)
-    return p.min(0) - margin, p.max(0) + margin
-
-
 def _field_targets(run: _Run) -> dict[str, np.ndarray]:
     """Fused descriptors of every key point (supervision) and of the landmark
     candidates, one key point per ``landmark_voxel`` (the self-identification
     set)."""
     cfg = run.config
-    s = run.ws.load_arrays("samples")
-    kp = run.ws.load_arrays("keypoints")
-    key = np.flatnonzero(kp["is_key"])
-    xyz = kp["xyz"][key]
+    s = Samples.load(run.ws)
+    kp = Keypoints.load(run.ws)
+    key = np.flatnonzero(kp.is_key)
+    xyz = kp.xyz[key]
     desc = fused_descriptors(s, xyz, cfg.landmark_descriptor_k)
-    cand = one_per_voxel(xyz, kp["score"][key], cfg.landmark_voxel)
+    cand = one_per_voxel(xyz, kp.score[key], cfg.landmark_voxel)
     return {"xyz": xyz, "desc": desc, "cand_xyz": xyz[cand], "cand_desc": desc[cand]}
 
 
@@ -418,16 +418,16 @@ def _heldout_identification(
 
 def _field(run: _Run) -> dict[str, Any]:
     cfg = run.config
-    s = run.ws.load_arrays("samples")
-    surf = run.ws.load_arrays("surface")
+    s = Samples.load(run.ws)
+    surf = Surface.load(run.ws)
     t = _field_targets(run)
-    lo, hi = scene_box(surf["vertices"])
+    lo, hi = surf.box()
     fcfg = cfg.field.for_surface(run.ws.stage_record("observe")["surface_area_m2"])
-    net = DescriptorField(lo, hi, s["descriptors"].shape[1], fcfg, seed=cfg.seed)
+    net = DescriptorField(lo, hi, s.descriptors.shape[1], fcfg, seed=cfg.seed)
     res = distill(
         net,
-        s["points"],
-        s["descriptors"].astype(np.float32),
+        s.points,
+        s.descriptors.astype(np.float32),
         cfg.distill,
         run.progress,
         keypoints=(t["xyz"], t["desc"]),
@@ -494,38 +494,10 @@ def _field(run: _Run) -> dict[str, Any]:
     }
 
 
-def load_field(ws: Workspace) -> DescriptorField:
-    """The distilled descriptor field of a workspace, ready for evaluation.
-
-    ``field.pt`` is read with ``weights_only=True``: plain tensors, lists and
-    numbers only, so a crafted file cannot run code when a workspace is exported.
-    """
-    import pickle
-
-    ws.stage_record("field")
-    path = ws.path("field.pt")
-    try:
-        blob = torch.load(path, weights_only=True)
-    except pickle.UnpicklingError as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise ValueError(
-            f"{path} is not a plain-tensor field checkpoint (it holds pickled "
-            f"objects: {first[:160]}); re-run the field stage (splatloc-train)"
-        ) from None
-    net = DescriptorField(
-        np.asarray(blob["box_min"], np.float64),
-        np.asarray(blob["box_max"], np.float64),
-        blob["descriptor_dim"],
-        FieldConfig(**blob["config"]),
-    )
-    net.load_state_dict(blob["state_dict"])
-    return net.eval()
-
-
 def _dense_keyframes(run: _Run, what: str):
     """Each keyframe with its dense ALIKED descriptor and score maps, recomputed
     (the observe stage does not keep 60 full-size maps)."""
-    kf = run.ws.load_arrays("observations")["keyframe_index"]
+    kf = Observations.load(run.ws).keyframe_index
     extractor = AlikedExtractor.pretrained(run.config.extractor)
     for i in run.bar(kf, desc=what, unit="kf"):
         f = run.train[int(i)]
@@ -628,12 +600,9 @@ def _gaussian_features(run: _Run) -> dict[str, Any]:
         log=run.log,
     )
     files = [
-        run.ws.save_arrays(
-            "gaussian_features",
-            latent=res.latent.astype(np.float16),
-            mean=res.mean,
-            basis=res.basis,
-        )
+        GaussianFeatures(
+            latent=res.latent.astype(np.float16), mean=res.mean, basis=res.basis
+        ).save(run.ws)
     ]
     return {
         "files": files,
@@ -643,39 +612,13 @@ def _gaussian_features(run: _Run) -> dict[str, Any]:
     }
 
 
-def load_alpha_features(ws: Workspace) -> tuple[Any, Any]:
-    """(Gaussian model, alpha features) of a workspace whose Gaussians were
-    trained."""
-    from .gaussians.features import AlphaFeatures
-    from .gaussians.ply import read_gaussians_ply
-
-    rec = ws.stage_record("gaussian_features")
-    if rec.get("skipped"):
-        raise ValueError(
-            "the workspace has no Gaussians: train it with a gaussians preset "
-            "(splatloc-train --gaussians fast) for alpha-blended features"
-        )
-    a = ws.load_arrays("gaussian_features")
-    feats = AlphaFeatures(
-        latent=a["latent"].astype(np.float32),
-        mean=a["mean"],
-        basis=a["basis"],
-        explained_variance=rec["explained_variance"],
-        render_cosine=rec["render_cosine"],
-        downscale=rec["config"]["alpha_features"]["downscale"],
-    )
-    return read_gaussians_ply(ws.path("gaussians.ply")), feats
-
-
 def _keyframe_depths(run: _Run, kf: np.ndarray) -> np.ndarray:
     return np.stack(
         [run.train[int(i)].depth for i in run.bar(kf, desc="load depth", unit="kf")]
     )
 
 
-def fused_descriptors(
-    samples: dict[str, np.ndarray], points: np.ndarray, k: int = 4
-) -> np.ndarray:
+def fused_descriptors(samples: Samples, points: np.ndarray, k: int = 4) -> np.ndarray:
     """Fused-volume descriptors at ``points``: the normalised mean of the ``k``
     nearest surface samples (about 1 cm apart on the room scene).
 
@@ -684,8 +627,8 @@ def fused_descriptors(
     """
     from scipy.spatial import cKDTree
 
-    _, nn = cKDTree(samples["points"]).query(np.asarray(points, np.float64), k=k)
-    d = samples["descriptors"][nn.reshape(len(points), -1)].astype(np.float32)
+    _, nn = cKDTree(samples.points).query(np.asarray(points, np.float64), k=k)
+    d = samples.descriptors[nn.reshape(len(points), -1)].astype(np.float32)
     d = d.mean(axis=1)
     return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
 
@@ -702,9 +645,9 @@ def one_per_voxel(points: np.ndarray, priority: np.ndarray, voxel: float) -> np.
 
 def _landmarks(run: _Run) -> dict[str, Any]:
     cfg = run.config
-    kp = run.ws.load_arrays("keypoints")
-    kf = run.ws.load_arrays("observations")["keyframe_index"]
-    cand = np.flatnonzero(kp["is_key"])
+    kp = Keypoints.load(run.ws)
+    kf = Observations.load(run.ws).keyframe_index
+    cand = np.flatnonzero(kp.is_key)
     if len(cand) == 0:
         raise ValueError(
             "no key points: lower key_score_threshold (no pixel scored above "
@@ -712,15 +655,15 @@ def _landmarks(run: _Run) -> dict[str, Any]:
         )
     depths = _keyframe_depths(run, kf)
     if cfg.landmark_score == "spawn":
-        sig = kp["score"][cand]
+        sig = kp.score[cand]
     else:
         from .gaussians.model import learned_scores
         from .gaussians.ply import read_gaussians_ply
 
         model = read_gaussians_ply(run.ws.path("gaussians.ply"))
-        sig = learned_scores(model, kp["xyz"][cand])
+        sig = learned_scores(model, kp.xyz[cand])
     sal = saliency(
-        kp["xyz"][cand],
+        kp.xyz[cand],
         np.clip(sig, 0.0, 1.0),
         run.train.T_wc[kf],
         run.train.camera,
@@ -731,11 +674,11 @@ def _landmarks(run: _Run) -> dict[str, Any]:
     # voxel so that a small scene cannot fill its quota with near-duplicates (whose
     # like descriptors split a point's nearest-neighbour matches between them and
     # leave each a small margin, the order PROSAC samples in).
-    keep = one_per_voxel(kp["xyz"][cand], sal.total, cfg.landmark_voxel)
+    keep = one_per_voxel(kp.xyz[cand], sal.total, cfg.landmark_voxel)
     cand = cand[keep]
     sal = Saliency(*(getattr(sal, f.name)[keep] for f in dataclasses.fields(sal)))
     if cfg.landmark_selection == "saliency":
-        sel = select_landmarks(kp["xyz"][cand], sal.total, cfg.selection)
+        sel = select_landmarks(kp.xyz[cand], sal.total, cfg.selection)
         picked, radii = sel.indices, sel.radii
     else:
         n = min(cfg.selection.n_landmarks, len(cand))
@@ -743,17 +686,16 @@ def _landmarks(run: _Run) -> dict[str, Any]:
         picked, radii = np.sort(rng.choice(len(cand), n, replace=False)), np.zeros(1)
     ids = cand[picked]
     files = [
-        run.ws.save_arrays(
-            "landmarks",
+        Landmarks(
             point_index=ids.astype(np.int64),
-            xyz=kp["xyz"][ids],
+            xyz=kp.xyz[ids],
             descriptors=fused_descriptors(
-                run.ws.load_arrays("samples"), kp["xyz"][ids], cfg.landmark_descriptor_k
+                Samples.load(run.ws), kp.xyz[ids], cfg.landmark_descriptor_k
             ).astype(np.float16),
             saliency=sal.total[picked].astype(np.float32),
-            score=kp["score"][ids],
+            score=kp.score[ids],
             n_views=sal.n_views[picked],
-        )
+        ).save(run.ws)
     ]
     run.log(
         f"selected {len(ids)} landmarks ({cfg.landmark_selection}) from "
@@ -771,18 +713,18 @@ def _landmarks(run: _Run) -> dict[str, Any]:
 
 def _keyframes(run: _Run) -> dict[str, Any]:
     cfg = run.config
-    obs = run.ws.load_arrays("observations")
-    lm = run.ws.load_arrays("landmarks")
-    kf = obs["keyframe_index"]
-    local = obs["local_descriptors"].astype(np.float32)
-    off = obs["local_offsets"]
+    obs = Observations.load(run.ws)
+    lm = Landmarks.load(run.ws)
+    kf = obs.keyframe_index
+    local = obs.local_descriptors.astype(np.float32)
+    off = obs.local_offsets
     codebook = learn_codebook(local, min(cfg.codebook_size, len(local)), seed=cfg.seed)
     glob = np.stack(
         [vlad(local[off[k] : off[k + 1]], codebook) for k in range(len(kf))]
     )
     seen = [
         visible_landmarks(
-            lm["xyz"],
+            lm.xyz,
             run.train.T_wc[i],
             run.train.camera,
             run.train[int(i)].depth,
@@ -793,8 +735,7 @@ def _keyframes(run: _Run) -> dict[str, Any]:
     offsets, indices = to_csr(seen)
     cam = run.train.camera
     files = [
-        run.ws.save_arrays(
-            "keyframes",
+        Keyframes(
             names=np.array([run.train.names[i] for i in kf]),
             T_wc=run.train.T_wc[kf],
             intrinsics=np.array([cam.fx, cam.fy, cam.cx, cam.cy]),
@@ -803,7 +744,7 @@ def _keyframes(run: _Run) -> dict[str, Any]:
             codebook=codebook,
             visible_offsets=offsets,
             visible_indices=indices,
-        )
+        ).save(run.ws)
     ]
     counts = np.diff(offsets.astype(np.int64))
     return {
@@ -822,11 +763,11 @@ def _novel_views(run: _Run) -> dict[str, Any]:
     cfg = run.config.novel_views
     if not cfg.yaw_deg:
         return {"files": [], "skipped": True}
-    lm = run.ws.load_arrays("landmarks")
-    kf = run.ws.load_arrays("keyframes")
-    index = run.ws.load_arrays("observations")["keyframe_index"]
-    off = kf["visible_offsets"].astype(np.int64)
-    seen = kf["visible_indices"].astype(np.int64)
+    lm = Landmarks.load(run.ws)
+    kf = Keyframes.load(run.ws)
+    index = Observations.load(run.ws).keyframe_index
+    off = kf.visible_offsets.astype(np.int64)
+    seen = kf.visible_indices.astype(np.int64)
 
     def frames():
         for j, i in enumerate(run.bar(index, desc="novel views", unit="kf")):
@@ -836,15 +777,13 @@ def _novel_views(run: _Run) -> dict[str, Any]:
     views, counts = novel_view_descriptors(
         frames(),
         run.train.camera,
-        lm["xyz"].astype(np.float64),
+        lm.xyz.astype(np.float64),
         Aliked.pretrained(run.config.extractor),
         cfg,
     )
-    merged = merge_descriptors(lm["descriptors"], views, counts, cfg.weight)
+    merged = merge_descriptors(lm.descriptors, views, counts, cfg.weight)
     files = [
-        run.ws.save_arrays(
-            "landmark_views", descriptors=merged.astype(np.float16), counts=counts
-        )
+        LandmarkViews(descriptors=merged.astype(np.float16), counts=counts).save(run.ws)
     ]
     covered = float((counts.sum(0) > 0).mean())
     run.log(
@@ -857,22 +796,6 @@ def _novel_views(run: _Run) -> dict[str, Any]:
         "landmarks_covered": covered,
         "renders_per_landmark_median": float(np.median(counts.sum(0))),
     }
-
-
-def landmark_descriptors(ws: Workspace) -> np.ndarray:
-    """The landmarks' fused descriptors (float32, unit), merged with their novel
-    views' when the workspace has them (:func:`_novel_views`)."""
-    if ws.has_stage("novel_views"):
-        rec = ws.stage_record("novel_views")
-        upstream = {k: v for k, v in rec["config"].items() if k != "novel_views"}
-        if upstream != ws.stage_record("keyframes")["config"]:
-            raise WorkspaceError(
-                f"workspace {ws.root}: the novel_views stage predates its landmarks; "
-                "re-run `splatloc-train` to finish it"
-            )
-        if not rec.get("skipped"):
-            return ws.load_arrays("landmark_views")["descriptors"].astype(np.float32)
-    return ws.load_arrays("landmarks")["descriptors"].astype(np.float32)
 
 
 STAGES: dict[str, Callable[[_Run], dict[str, Any]]] = {

@@ -4,7 +4,7 @@ Layout (documented in the README, "Workspace layout"):
 
     ws/
       workspace.json   format tag, version, toolkit version, config, stage records
-      <name>.npz       arrays, one file per kind, named in their stage's record:
+      <name>.npz       arrays, one typed artifact per file (:mod:`.artifacts`):
                        keypoints, surface, samples, observations (observe),
                        landmarks, keyframes, gaussian_features, landmark_views
                        (novel_views)
