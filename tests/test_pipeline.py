@@ -9,7 +9,9 @@ import pytest
 from e2e import E2E_CONFIG_OVERRIDES, e2e_train_config
 
 from splatloc_rt.mapfile import MapFile
-from splatloc_train.train import STAGES, one_per_voxel, train
+from splatloc_train.stages import STAGES
+from splatloc_train.stages.fused import one_per_voxel
+from splatloc_train.train import train
 from splatloc_train.workspace import Workspace, WorkspaceError
 
 

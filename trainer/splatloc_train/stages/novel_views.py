@@ -1,0 +1,62 @@
+"""Stage ``novel_views`` (opt-in): each keyframe re-rendered from virtual cameras 35
+degrees to either side; descriptors the renders give the landmarks are merged into
+theirs (:mod:`splatloc_train.novel_views`)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..artifacts import Keyframes, Landmarks, LandmarkViews, Observations
+from ..novel_views import merge_descriptors, novel_view_descriptors
+from .context import Run
+
+UPSTREAM = "keyframes"
+"""The stage whose config this one's includes (it runs on that stage's output)."""
+READS = ("novel_views",)
+"""The TrainConfig fields this stage adds to its upstream's config: a change to any
+of them redoes it and the stages after it."""
+
+
+def run(ctx: Run) -> dict[str, Any]:
+    """Descriptors of the landmarks in virtual views of every keyframe, merged into
+    the fused ones (``landmark_views.npz``; the exporter prefers them)."""
+    from ..features.aliked import Aliked
+
+    cfg = ctx.config.novel_views
+    if not cfg.yaw_deg:
+        return {"files": [], "skipped": True}
+    lm = Landmarks.load(ctx.ws)
+    kf = Keyframes.load(ctx.ws)
+    index = Observations.load(ctx.ws).keyframe_index
+    off = kf.visible_offsets.astype(np.int64)
+    seen = kf.visible_indices.astype(np.int64)
+
+    def frames():
+        for j, i in enumerate(ctx.bar(index, desc="novel views", unit="kf")):
+            f = ctx.train[int(i)]
+            yield f.rgb, f.depth, f.T_wc, seen[off[j] : off[j + 1]]
+
+    views, counts = novel_view_descriptors(
+        frames(),
+        ctx.train.camera,
+        lm.xyz.astype(np.float64),
+        Aliked.pretrained(ctx.config.extractor),
+        cfg,
+    )
+    merged = merge_descriptors(lm.descriptors, views, counts, cfg.weight)
+    files = [
+        LandmarkViews(descriptors=merged.astype(np.float16), counts=counts).save(ctx.ws)
+    ]
+    covered = float((counts.sum(0) > 0).mean())
+    ctx.log(
+        f"novel views: {len(cfg.yaw_deg)} per keyframe; {100 * covered:.0f} % of "
+        f"the landmarks seen in at least one"
+    )
+    return {
+        "files": files,
+        "views_per_keyframe": len(cfg.yaw_deg),
+        "landmarks_covered": covered,
+        "renders_per_landmark_median": float(np.median(counts.sum(0))),
+    }
