@@ -17,6 +17,9 @@ from splatloc_rt.extract import Extractor, Features
 from splatloc_train.features import weights as W
 from splatloc_train.features.networks import network
 
+# every test here uses the session's exported graphs (~20 s to export)
+pytestmark = pytest.mark.slow
+
 # (name, width, height, max_keypoints, score_threshold): t16 and XFeat at a size that
 # is not a multiple of 32 with a threshold that leaves fewer than K keypoints.
 CASES = {

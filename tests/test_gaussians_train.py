@@ -19,19 +19,12 @@ from splatloc_train.gaussians.features import (
     fit_alpha_features,
     pca_decoder,
 )
-from splatloc_train.gaussians.model import GaussianModel
-from splatloc_train.gaussians.train import (
-    GaussianTrainConfig,
-    evaluate_renders,
-    learned_scores,
-    psnr,
-    read_gaussians_ply,
-    render_views,
-    save_render_comparison,
-    ssim,
-    train_gaussians,
-    write_gaussians_ply,
-)
+from splatloc_train.gaussians.figures import save_render_comparison
+from splatloc_train.gaussians.metrics import psnr, ssim
+from splatloc_train.gaussians.model import GaussianModel, learned_scores
+from splatloc_train.gaussians.ply import read_gaussians_ply, write_gaussians_ply
+from splatloc_train.gaussians.renders import evaluate_renders, render_views
+from splatloc_train.gaussians.train import GaussianTrainConfig, train_gaussians
 
 CAM = Camera(50.0, 50.0, 31.5, 23.5, 64, 48)
 UP = np.array([0.0, -1.0, 0.0])
@@ -83,6 +76,7 @@ def trained():
     )
 
 
+@pytest.mark.slow  # the module's trained map (~25 s)
 def test_losses_decrease_and_renders_match_the_wall(trained):
     frames, res = trained
     h = res.history
@@ -109,6 +103,7 @@ def test_losses_decrease_and_renders_match_the_wall(trained):
     assert away["observed_fraction"] == 0 and np.isnan(away["psnr_observed"])
 
 
+@pytest.mark.slow  # the module's trained map (~25 s)
 def test_learned_score_follows_the_supervising_map(trained):
     _, res = trained
     m = res.model
@@ -338,6 +333,7 @@ def test_pca_decoder_recovers_a_low_rank_space():
     assert 0.3 < kept2 < 1.0
 
 
+@pytest.mark.slow  # the module's trained map (~25 s)
 def test_alpha_features_render_the_maps_and_sit_on_the_gaussians(trained):
     frames, res = trained
     views = wall_descriptor_views(frames)
@@ -368,6 +364,7 @@ def test_alpha_features_render_the_maps_and_sit_on_the_gaussians(trained):
         f.rendered_at(res.model, xyz[:2], np.array([0, 9]), poses, CAM)
 
 
+@pytest.mark.slow  # the module's trained map (~25 s)
 def test_alpha_features_name_bad_input(trained):
     frames, res = trained
     views = wall_descriptor_views(frames[:1])

@@ -9,7 +9,9 @@ import pytest
 from e2e import E2E_CONFIG_OVERRIDES, e2e_train_config
 
 from splatloc_rt.mapfile import MapFile
-from splatloc_train.train import STAGES, one_per_voxel, train
+from splatloc_train.stages import STAGES
+from splatloc_train.stages.fused import one_per_voxel
+from splatloc_train.train import train
 from splatloc_train.workspace import Workspace, WorkspaceError
 
 
@@ -67,7 +69,7 @@ def test_a_pickled_field_checkpoint_is_refused(e2e_workspace, tmp_path):
 
     import torch
 
-    from splatloc_train.train import load_field
+    from splatloc_train.artifacts import load_field
 
     ws_path = tmp_path / "ws"
     shutil.copytree(e2e_workspace[0], ws_path)
@@ -121,7 +123,7 @@ def test_exported_map_holds_the_workspace(e2e_scene, e2e_workspace, e2e_map):
 
 def test_decoder_graph_matches_the_field(e2e_workspace, e2e_map):
     from splatloc_export.onnx_decoder import run_decoder
-    from splatloc_train.train import load_field
+    from splatloc_train.artifacts import load_field
 
     field = load_field(Workspace.open(e2e_workspace[0]))
     with MapFile.open(e2e_map) as m:
@@ -134,7 +136,7 @@ def test_decoder_graph_matches_the_field(e2e_workspace, e2e_map):
 
 def test_inspect_and_export_cli(e2e_workspace, e2e_map, tmp_path):
     from splatloc_export.cli import main as export_main
-    from splatloc_train.gaussians.train import read_gaussians_ply
+    from splatloc_train.gaussians.ply import read_gaussians_ply
 
     out = subprocess.run(
         [sys.executable, "-m", "splatloc_rt.inspect_cli", str(e2e_map)],

@@ -78,6 +78,11 @@ class Variant:
             key += f"_gs-{self.gaussians}_{self.landmark_score}"
         return key
 
+    @property
+    def map_key(self) -> str:
+        """Name of the row's map file: its workspace and every export choice."""
+        return f"{self.ws_key}_{self.descriptors}_{self.precision}_{self.baked_from}"
+
 
 ALL = 10**9
 
@@ -239,9 +244,9 @@ the test split for the main map's evaluation: 200 beside the other place."""
 
 def train_config(preset: str, v: Variant | None = None):
     from splatloc_train.novel_views import NOVEL_VIEW_YAWS, NovelViewConfig
-    from splatloc_train.train import PRESETS
+    from splatloc_train.train import DEFAULT_PRESET, PRESETS
 
-    cfg = PRESETS["fast"]
+    cfg = PRESETS[DEFAULT_PRESET]
     if preset == "tiny":  # a CI-sized scene: smaller field, fewer landmarks
         cfg = dataclasses.replace(
             cfg,
@@ -327,8 +332,7 @@ def step_export(out: Path, spaces: dict[str, Path], variants) -> dict[str, Path]
     maps = {}
     (out / "maps").mkdir(exist_ok=True)
     for v in variants:
-        key = f"{v.ws_key}_{v.descriptors}_{v.precision}_{v.baked_from}"
-        path = out / "maps" / f"{key}.slmap"
+        path = out / "maps" / f"{v.map_key}.slmap"
         src = spaces[v.ws_key]
         if (
             not path.exists()
@@ -434,7 +438,7 @@ def gaussian_summary(out: Path, spaces: dict[str, Path], variants) -> list[dict]
     key-Gaussian scales, and the fit of the alpha-blended features (all from the
     workspace's stage records and PLY); the first preset's render comparison is
     copied into the report."""
-    from splatloc_train.gaussians.train import read_gaussians_ply
+    from splatloc_train.gaussians.ply import read_gaussians_ply
     from splatloc_train.workspace import Workspace
 
     rows, seen = [], set()
@@ -691,7 +695,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="the tiny scene and five variants (about 4 minutes)",
+        help="the tiny scene and five variants (about 7 minutes from scratch)",
     )
     p.add_argument(
         "--gaussians",

@@ -17,7 +17,7 @@ from splatloc_rt.cli_support import (
 )
 from splatloc_train.workspace import Workspace, WorkspaceError
 
-from .export import ExportConfig, export_map
+from .export import CHOICES, ExportConfig, export_map
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -37,24 +37,25 @@ def emit_ply(ws: Workspace, path: Path) -> str:
     (colour = saliency, blue to red), both in the INRIA 3DGS PLY layout."""
     import torch
 
+    from splatloc_train.artifacts import Landmarks
     from splatloc_train.gaussians.model import SH_C0, GaussianModel
-    from splatloc_train.gaussians.train import write_gaussians_ply
+    from splatloc_train.gaussians.ply import write_gaussians_ply
     from splatloc_train.workspace import write_bytes
 
     if ws.path("gaussians.ply").exists():
         write_bytes(path, ws.path("gaussians.ply").read_bytes())
         return "gaussians"
-    lm = ws.load_arrays("landmarks")
-    n = len(lm["xyz"])
-    sal = lm["saliency"].astype(np.float64)
+    lm = Landmarks.load(ws)
+    n = len(lm.xyz)
+    sal = lm.saliency.astype(np.float64)
     s = (sal - sal.min()) / max(np.ptp(sal), 1e-9)
     rgb = np.stack([s, 0.3 + 0.4 * (1 - s), 1 - s], axis=1)
-    score = np.clip(lm["score"].astype(np.float64), 1e-4, 1 - 1e-4)
+    score = np.clip(lm.score.astype(np.float64), 1e-4, 1 - 1e-4)
     f32 = torch.float32
     model = GaussianModel.from_tensors(
         is_key=torch.ones(n, dtype=torch.bool),
-        marker=torch.as_tensor(lm["score"], dtype=f32),
-        means=torch.as_tensor(lm["xyz"], dtype=f32),
+        marker=torch.as_tensor(lm.score, dtype=f32),
+        means=torch.as_tensor(lm.xyz, dtype=f32),
         quats=torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1),
         log_scales=torch.full((n, 3), float(np.log(0.01))),
         opacity_logits=torch.full((n,), float(np.log(0.9 / 0.1))),
@@ -75,20 +76,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("map", help="output .slmap file")
     p.add_argument(
         "--descriptors",
-        choices=["baked", "decoder", "both"],
-        default="baked",
+        choices=CHOICES["descriptors"],
+        default=ExportConfig.descriptors,
         help="pre-decode descriptors at the landmarks, ship the ONNX decoder, or both",
     )
     p.add_argument(
         "--precision",
-        choices=["fp32", "fp16", "int8"],
-        default="fp16",
+        choices=CHOICES["precision"],
+        default=ExportConfig.precision,
         help="storage of the baked descriptors",
     )
     p.add_argument(
         "--baked-from",
-        choices=["fused", "field", "alpha", "alpha-rendered"],
-        default="fused",
+        choices=CHOICES["baked_from"],
+        default=ExportConfig.baked_from,
         help="baked descriptors from the fused feature volume, the distilled field, "
         "or the Gaussians' alpha-blended latents (the LangSplat-style baseline: "
         "each landmark's key Gaussian, or rendered at its spawning keyframe)",
@@ -103,9 +104,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--max-keypoints",
         type=int,
-        default=1024,
+        default=ExportConfig.max_keypoints,
         help="keypoints the query extractor returns at full resolution (each "
-        "pyramid level adds its share)",
+        "pyramid level adds its share; default: the workspace's "
+        "retrieval_keypoints, which its keyframes' descriptors were made from)",
     )
     p.add_argument(
         "--emit-ply",

@@ -145,8 +145,8 @@ def novel_view_descriptors(
     virtual view (index into ``config.yaw_deg``).
 
     ``frames`` yields (rgb, depth, T_wc, ids of the landmarks the keyframe sees);
-    ``net`` is the :class:`~.features.aliked.Aliked` that made the map. Returns
-    (descriptors (V, N, D) float32, unit or zero; counts (V, N) int32).
+    ``net`` is the feature network that made the map (:mod:`.features.networks`).
+    Returns (descriptors (V, N, D) float32, unit or zero; counts (V, N) int32).
     """
     n, dim = len(xyz), net.dim
     sums = np.zeros((len(config.yaw_deg), n, dim), np.float64)
