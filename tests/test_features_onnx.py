@@ -104,6 +104,9 @@ def test_graph_contract(exported, key):
     assert all(
         t.data_location != onnx.TensorProto.EXTERNAL for t in model.graph.initializer
     )
+    # no exporter debugging metadata: no stack traces with this machine's paths
+    assert not any(n.metadata_props or n.doc_string for n in model.graph.node)
+    assert b"stack_trace" not in data and b"splatloc_train/" not in data
     meta = {p.key: p.value for p in model.metadata_props}
     assert meta["model"] == name
     assert meta["weights_sha256"] == W.WEIGHTS_SHA256[name]

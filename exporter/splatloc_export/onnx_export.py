@@ -38,5 +38,20 @@ def export_module(
     finally:
         quiet.setLevel(level)
     model = program.model_proto
+    _strip_provenance(model)
     onnx.checker.check_model(model)
     return model
+
+
+def _strip_provenance(model) -> None:
+    """Drop the exporter's per-node debugging metadata (source stack traces with
+    absolute paths of the exporting machine, FX node text, module scopes): it would
+    make a map differ between checkouts and leak where it was made, and it is
+    ~0.35 MB of an XFeat graph. Only our own ``metadata_props`` on the model stay."""
+    for node in model.graph.node:
+        node.doc_string = ""
+        del node.metadata_props[:]
+    for info in (*model.graph.input, *model.graph.output, *model.graph.value_info):
+        info.doc_string = ""
+        del info.metadata_props[:]
+    model.graph.doc_string = ""
