@@ -25,6 +25,7 @@ from splatloc_rt.cli_support import (
     fail,
     setup_logging,
 )
+from splatloc_rt.localizer import STAGES
 
 from .rejection import report_section
 from .report import (
@@ -819,10 +820,6 @@ def _landmarks(path: Path) -> int:
 
     with MapFile.open(path) as m:
         return m.landmarks.count
-
-
-STAGES = ("extract", "retrieve", "cull", "decode", "match", "pnp", "guided")
-"""Runtime stages, in order, whose median latencies the report lists."""
 
 
 def _row(name: str, description: str, s: dict, landmarks: int | None) -> dict:
