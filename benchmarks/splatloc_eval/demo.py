@@ -410,10 +410,12 @@ def make_figures(out: Path, data: Path, main_map: Path, rec: list[dict]) -> list
     rep = out / "report"
     plot_errors(rec, rep / "errors.png", "SplatLoc-rt on the test trajectory")
     seq = open_dataset(data).test
-    # two easy frames and the hardest stretch (close-ups) of the test trajectory
-    ok = np.array([r["t_err_m"] < 0.05 for r in rec])
-    hard = np.flatnonzero(~ok)
-    picks = [0, len(seq) // 2] + ([int(hard[len(hard) // 2])] if len(hard) else [])
+    # two easy frames and the hardest: the middle failure, or the largest error when
+    # every frame is localized (the report always promises three)
+    err = np.array([r["t_err_m"] for r in rec], float)
+    hard = np.flatnonzero(~(err < 0.05))
+    worst = int(hard[len(hard) // 2]) if len(hard) else int(np.argmax(err))
+    picks = list(dict.fromkeys([0, len(seq) // 2, worst]))
     names = []
     with Localizer.from_file(main_map) as loc:
         for i in picks:
@@ -572,8 +574,9 @@ def write_index(
         "## AR overlay",
         "",
         "A virtual cube placed in the world 1.2 m in front of the true camera, drawn "
-        "with the estimated pose (left) and the ground-truth pose (right); the third "
-        "frame is from the hardest (close-up) stretch of the test trajectory.",
+        "with the estimated pose (left) and the ground-truth pose (right); the last "
+        "frame is the hardest of the test trajectory (a failure when there is one, "
+        "else the largest error).",
         "",
         *[f"![ar {i}](ar_{i}.png)" for i in figs],
         "",
