@@ -13,6 +13,18 @@ relative pose, lands within 3 px of the second. Matches whose first keypoint has
 depth are not counted.
 
     python benchmarks/bench_extract.py            # writes benchmarks/results/extract.*
+
+``--matrix`` measures the ALIKED query extractor's options instead, all of them in one
+round-robin run beside the shipped configuration (n16, 640x480, pyramid levels
+(1.0, 0.5), fp32, onnxruntime's full graph optimisation, 2 intra-op threads): the model,
+the input size (the 640x480 frame resized with INTER_AREA, as the localizer does), one
+pyramid level or two, onnxruntime's graph optimisation level and thread settings, and
+the precision (int8: onnxruntime's static QDQ quantization calibrated on the scene's
+training frames; fp16). Each with latency percentiles, the resident memory of a fresh
+process that runs the graph (steady and peak, with and without onnxruntime's CPU
+memory arena) and correct matches (counted in 640x480 pixels):
+
+    python benchmarks/bench_extract.py --matrix   # writes .../extract_matrix.*
 """
 
 from __future__ import annotations
@@ -21,8 +33,11 @@ import argparse
 import json
 import os
 import platform
+import subprocess
+import sys
 import tempfile
 import time
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -36,6 +51,81 @@ SIZES = ((640, 480), (320, 240))
 ALIKED = ("aliked-n16", "aliked-t16")
 THREADS = 2
 PIXEL_THRESHOLD = 3.0
+FULL_SIZE = (640, 480)
+"""Frame size of the matrix's scene; smaller extractor inputs are resized from it."""
+MATRIX_SIZES = ((640, 480), (480, 360), (320, 240))
+PYRAMID, ONE_LEVEL = (1.0, 0.5), (1.0,)
+PRECISIONS = ("fp32", "int8", "int8-all", "fp16")
+"""fp32: the exported graph; int8: static QDQ quantization of the Conv nodes
+(per-channel int8 weights, int8 activations, MinMax calibration); int8-all: the same
+for every op type onnxruntime's QDQ quantizer knows (MaxPool, Resize, TopK, ... too);
+fp16: every float tensor in half precision, the graph's inputs and outputs kept."""
+CALIBRATION_FRAMES = 10
+"""Training frames (the scene's keyframes) that calibrate the int8 graphs."""
+MEMORY_FRAMES = 5
+"""Frames a memory probe runs before reading its resident memory."""
+
+
+@dataclass(frozen=True)
+class Config:
+    """One query extractor setting of the matrix."""
+
+    model: str = "aliked-n16"
+    size: tuple[int, int] = FULL_SIZE
+    scales: tuple[float, ...] = PYRAMID
+    precision: str = "fp32"
+    optimization: str = "all"
+    threads: int = THREADS
+    inter_op: int = 1
+    arena: bool = True
+    """onnxruntime's CPU memory arena in the latency run (memory is measured both
+    ways for every setting)."""
+
+    @property
+    def graph(self) -> tuple:
+        """What the ONNX graph depends on (the rest is session options)."""
+        return self.model, self.size, self.scales, self.precision
+
+    @property
+    def name(self) -> str:
+        w, h = self.size
+        parts = [self.model.removeprefix("aliked-"), f"{w}x{h}"]
+        parts.append("pyramid" if len(self.scales) > 1 else "1 level")
+        if self.precision != "fp32":
+            parts.append(self.precision)
+        if self.optimization != "all":
+            parts.append(f"opt {self.optimization}")
+        if (self.threads, self.inter_op) != (THREADS, 1):
+            parts.append(f"{self.threads}+{self.inter_op} threads")
+        if not self.arena:
+            parts.append("no arena")
+        return " ".join(parts)
+
+
+BASELINE = Config()
+"""The shipped query extractor (``ExportConfig``'s defaults, the runtime's session)."""
+
+
+def matrix_configs() -> list[Config]:
+    """The baseline first, then one or two factors changed at a time."""
+    cfgs = [BASELINE]
+    cfgs += [
+        Config(model, size, scales)
+        for model in ALIKED
+        for size in MATRIX_SIZES
+        for scales in (PYRAMID, ONE_LEVEL)
+    ]
+    cfgs += [
+        Config(optimization=opt, threads=t)
+        for opt in ("basic", "extended", "all")
+        for t in (1, 2)
+    ]
+    cfgs += [Config(threads=1, inter_op=2), Config(threads=2, inter_op=2)]
+    cfgs += [Config(precision=p) for p in PRECISIONS[1:]]
+    cfgs += [Config("aliked-t16", precision="int8")]
+    cfgs += [Config(size=(480, 360), scales=ONE_LEVEL, precision="int8")]
+    cfgs += [Config(arena=False), Config(size=(480, 360), arena=False)]
+    return list(dict.fromkeys(cfgs))
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -48,6 +138,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--warmup", type=int, default=3, help="untimed rounds per size")
     p.add_argument("--max-keypoints", type=int, default=1024)
     p.add_argument("--seed", type=int, default=0, help="scene generator seed")
+    p.add_argument(
+        "--matrix",
+        action="store_true",
+        help="the ALIKED option matrix (model, input size, pyramid, graph "
+        "optimisation, threads, int8/fp16) instead of the SIFT/ORB comparison; "
+        "writes extract_matrix.*",
+    )
+    p.add_argument("--memory-probe", help=argparse.SUPPRESS)
     return p.parse_args(argv)
 
 
@@ -177,16 +275,17 @@ def pair_geometry(pairs: list) -> dict:
     }
 
 
-def summarise(times: dict) -> dict:
-    sift = float(np.median(times["SIFT"]))
+def summarise(times: dict, reference: str = "SIFT") -> dict:
+    ref = float(np.median(times[reference]))
     out = {}
     for n, t in times.items():
         t = np.asarray(t)
         out[n] = {
             "median_ms": round(float(np.median(t)), 1),
             "p90_ms": round(float(np.percentile(t, 90)), 1),
+            "p99_ms": round(float(np.percentile(t, 99)), 1),
             "min_ms": round(float(t.min()), 1),
-            "median_vs_sift": round(float(np.median(t)) / sift, 2),
+            f"median_vs_{reference.lower()}": round(float(np.median(t)) / ref, 2),
         }
     return out
 
@@ -212,6 +311,7 @@ def markdown(res: dict) -> str:
             [
                 ("median ms", "median_ms"),
                 ("p90 ms", "p90_ms"),
+                ("p99 ms", "p99_ms"),
                 ("min ms", "min_ms"),
                 ("median / SIFT", "median_vs_sift"),
             ],
@@ -268,6 +368,301 @@ def _table(by_size: dict, name: str, columns: list[tuple[str, str]]) -> str:
     return table(rows, cols)
 
 
+def build_graphs(configs: list[Config], calibration: list, tmp: Path) -> dict:
+    """graph key -> (ONNX bytes, export/quantization seconds), or an error message
+    when a precision cannot be built or loaded."""
+    from splatloc_export.onnx_extractor import export_extractor
+
+    graphs: dict = {}
+    for cfg in configs:
+        if cfg.graph in graphs:
+            continue
+        fp32 = replace(cfg, precision="fp32").graph
+        if fp32 not in graphs:
+            print(f"[matrix] export {cfg.model} {cfg.size} {cfg.scales}")
+            t = time.perf_counter()
+            w, h = cfg.size
+            data = export_extractor(cfg.model, width=w, height=h, scales=cfg.scales)
+            graphs[fp32] = (data, time.perf_counter() - t)
+        if cfg.precision == "fp32":
+            continue
+        print(f"[matrix] {cfg.precision} {cfg.model} {cfg.size} {cfg.scales}")
+        t = time.perf_counter()
+        try:
+            data = lower_precision(graphs[fp32][0], cfg, calibration, tmp)
+            Extractor.from_bytes(data, threads=THREADS)
+        except Exception as e:  # report what onnxruntime refused, keep measuring
+            graphs[cfg.graph] = f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"
+            continue
+        graphs[cfg.graph] = (data, time.perf_counter() - t)
+    return graphs
+
+
+def lower_precision(data: bytes, cfg: Config, calibration: list, tmp: Path) -> bytes:
+    """The fp32 graph in ``cfg.precision`` (see :data:`PRECISIONS`)."""
+    import onnx
+
+    if cfg.precision == "fp16":
+        from onnxruntime.transformers.float16 import convert_float_to_float16
+
+        half = convert_float_to_float16(onnx.load_from_string(data), keep_io_types=True)
+        return half.SerializeToString()
+    from onnxruntime.quantization import (
+        CalibrationDataReader,
+        QuantFormat,
+        quantize_static,
+    )
+
+    images = [
+        cv2.resize(f.rgb, cfg.size, interpolation=cv2.INTER_AREA) for f in calibration
+    ]
+
+    class Frames(CalibrationDataReader):
+        def __init__(self):
+            self.frames = iter(images)
+
+        def get_next(self):
+            rgb = next(self.frames, None)
+            return None if rgb is None else {"image": rgb}
+
+    src, dst = tmp / "fp32.onnx", tmp / "int8.onnx"
+    src.write_bytes(data)
+    quantize_static(
+        src,
+        dst,
+        Frames(),
+        quant_format=QuantFormat.QDQ,
+        per_channel=True,
+        op_types_to_quantize=["Conv"] if cfg.precision == "int8" else None,
+    )
+    return dst.read_bytes()
+
+
+def matrix_methods(configs: list[Config], graphs: dict) -> dict:
+    """config name -> (extract(640x480 rgb) -> (keypoints in 640x480 pixels,
+    descriptors), cv2 norm), for the configs whose graph was built."""
+    methods = {}
+    for cfg in configs:
+        if not isinstance(graphs[cfg.graph], tuple):
+            continue
+        ex = Extractor.from_bytes(
+            graphs[cfg.graph][0],
+            threads=cfg.threads,
+            optimization=cfg.optimization,
+            inter_op_threads=cfg.inter_op,
+            memory_arena=cfg.arena,
+        )
+        to_full = np.float32(FULL_SIZE) / np.float32(cfg.size)
+
+        def run(rgb, ex=ex, size=cfg.size, scale=to_full):
+            if rgb.shape[1::-1] != size:
+                rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+            f = ex(rgb)
+            return (f.keypoints + 0.5) * scale - 0.5, f.descriptors
+
+        methods[cfg.name] = (run, cv2.NORM_L2)
+    return methods
+
+
+def agreement(run_a, run_b, images: list) -> dict:
+    """How far ``run_b``'s features are from ``run_a``'s: the share of b's keypoints
+    within 1 px of one of a's, and the median cosine of their descriptors."""
+    near, cos = [], []
+    for rgb in images:
+        ka, da = run_a(rgb)
+        kb, db = run_b(rgb)
+        d = np.linalg.norm(kb[:, None] - ka[None], axis=2)
+        j = d.argmin(1)
+        ok = d[np.arange(len(kb)), j] < 1.0
+        near.append(ok.mean())
+        cos.extend(np.sum(da[j[ok]] * db[ok], axis=1))
+    return {
+        "keypoints_within_1px": round(float(np.mean(near)), 3),
+        "descriptor_cosine_median": round(float(np.median(cos)), 4),
+    }
+
+
+def memory(graph: bytes, cfg: Config, frames: Path, tmp: Path) -> dict:
+    """Resident memory of fresh processes that run ``graph`` on the saved frames,
+    with and without onnxruntime's CPU memory arena (MB)."""
+    path = tmp / "probe.onnx"
+    path.write_bytes(graph)
+    out = {}
+    for arena in (True, False):
+        probe = {**asdict(cfg), "graph": str(path), "frames": str(frames)}
+        probe["arena"] = arena  # both ways, whatever the latency run used
+        r = subprocess.run(
+            [sys.executable, __file__, "--memory-probe", json.dumps(probe)],
+            capture_output=True,
+            text=True,
+        )
+        if r.returncode:
+            raise RuntimeError(f"memory probe of {cfg.name} failed: {r.stderr[-2000:]}")
+        for k, v in json.loads(r.stdout.splitlines()[-1]).items():
+            out[f"{k}_{'arena' if arena else 'no_arena'}"] = v
+    return out
+
+
+def memory_probe(spec: str) -> int:
+    """Child process of :func:`memory`: open the graph, run the frames, print the
+    resident memory (MB) after the imports, steady after the last frame, and peak."""
+    probe = json.loads(spec)
+    status = Path("/proc/self/status")
+    if not status.exists():
+        raise SystemExit("the memory probe reads /proc/self/status: Linux only")
+
+    def rss() -> dict:
+        kb = {}
+        for line in status.read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key in ("VmRSS", "VmHWM"):
+                kb[key] = int(value.split()[0])
+        return kb
+
+    import onnxruntime  # noqa: F401  (counted in the baseline)
+
+    base = rss()["VmRSS"]
+    ex = Extractor.from_bytes(
+        Path(probe["graph"]).read_bytes(),
+        threads=probe["threads"],
+        memory_arena=probe["arena"],
+        optimization=probe["optimization"],
+        inter_op_threads=probe["inter_op"],
+    )
+    size = tuple(probe["size"])
+    for rgb in np.load(probe["frames"]):
+        ex(cv2.resize(rgb, size, interpolation=cv2.INTER_AREA))
+    end = rss()
+    print(
+        json.dumps(
+            {
+                "imports_mb": round(base / 1024, 1),
+                "steady_mb": round(end["VmRSS"] / 1024, 1),
+                "peak_mb": round(end["VmHWM"] / 1024, 1),
+            }
+        )
+    )
+    return 0
+
+
+def run_matrix(args: argparse.Namespace, res: dict) -> dict:
+    """Every :func:`matrix_configs` setting: latency (one round-robin), memory (a
+    fresh process each), correct matches and, for int8/fp16, agreement with fp32."""
+    from splatloc_train.synth.generate import generate
+
+    configs = matrix_configs()
+    with tempfile.TemporaryDirectory(prefix="bench-extract-") as tmp:
+        tmp = Path(tmp)
+        print("[matrix] scene")
+        generate(tmp / "scene", "tiny", args.seed, size=FULL_SIZE, progress=False)
+        from splatloc_train.data import open_dataset
+
+        ds = open_dataset(tmp / "scene")
+        step = max(1, len(ds.train) // CALIBRATION_FRAMES)
+        calibration = [ds.train[i] for i in range(0, len(ds.train), step)]
+        calibration = calibration[:CALIBRATION_FRAMES]
+        pairs = scene_pairs(tmp / "scene")
+        res["pairs"] = pair_geometry(pairs)
+        images = [q.rgb for _, q in pairs]
+        np.save(tmp / "frames.npy", np.stack(images[:MEMORY_FRAMES]))
+        graphs = build_graphs(configs, calibration, tmp)
+        res["failed"] = {
+            c.name: graphs[c.graph] for c in configs if isinstance(graphs[c.graph], str)
+        }
+        configs = [c for c in configs if c.name not in res["failed"]]
+        methods = matrix_methods(configs, graphs)
+        print(f"[matrix] latency, {len(methods)} settings")
+        times = round_robin(methods, images, args.iters, args.warmup)
+        latency = summarise(times, BASELINE.name)
+        print("[matrix] correct matches")
+        quality_rows = quality(methods, pairs)
+        rows = {}
+        for cfg in configs:
+            data, build_s = graphs[cfg.graph]
+            print(f"[matrix] memory: {cfg.name}")
+            row = {
+                **asdict(cfg),
+                "onnx_bytes": len(data),
+                "build_s": round(build_s, 1),
+                **latency[cfg.name],
+                **quality_rows[cfg.name],
+                **memory(data, cfg, tmp / "frames.npy", tmp),
+            }
+            if cfg.precision != "fp32":
+                fp32 = methods[replace(cfg, precision="fp32").name][0]
+                row |= agreement(fp32, methods[cfg.name][0], images)
+            rows[cfg.name] = row
+    res["calibration_frames"] = len(calibration)
+    res["matrix"] = rows
+    return res
+
+
+def matrix_markdown(res: dict) -> str:
+    rows = [{"setting": n, **r} for n, r in res["matrix"].items()]
+    for r in rows:
+        r["threads"] = f"{r['threads']}+{r['inter_op']}"
+        r["arena"] = "on" if r["arena"] else "off"
+    g = res["pairs"]
+    lines = [
+        "# ALIKED query extractor: option matrix",
+        "",
+        "Written by `python benchmarks/bench_extract.py --matrix`; "
+        f"{res['machine']['cpu']}, {res['machine']['cores']} cores, onnxruntime "
+        f"{res['versions']['onnxruntime']}, OpenCV {res['versions']['opencv']}. "
+        f"Load average before/after: {res['machine']['load_before']} / "
+        f"{res['machine']['load_after']} (a shared, loaded machine: compare ratios "
+        "within this run, not absolute times). Baseline = the shipped query "
+        f"extractor, `{BASELINE.name}` (fp32, onnxruntime's full graph optimisation, "
+        f"{THREADS} intra-op threads + 1 inter-op). Every setting takes the 640x480 "
+        "frame and resizes it (INTER_AREA) to its input size as the localizer does "
+        "(included in the time); keypoints are counted at 1024 per full level (+512 "
+        "for the half-resolution level).",
+        "",
+        f"Latency: {res['iters']} round-robin rounds after {res['warmup']} warm-up, "
+        "all settings in one process, the order rotating each round. Memory: a fresh "
+        f"process per setting and arena policy runs {MEMORY_FRAMES} frames; steady = "
+        "resident after the last frame, peak = the process's high-water mark (both "
+        "include Python, numpy, OpenCV and onnxruntime: "
+        f"{rows[0]['imports_mb_arena']} MB before the session here). Correct "
+        f"matches: {g['pairs']} query/keyframe pairs of the generated scene (preset "
+        f"tiny, seed {res['seed']}, 640x480; median baseline "
+        f"{g['baseline_m_median']} m, rotation {g['rotation_deg_median']} deg), "
+        "mutual nearest neighbours, correct within "
+        f"{PIXEL_THRESHOLD:g} px of the ground truth in 640x480 pixels, means per "
+        f"pair. int8 graphs are calibrated on {res['calibration_frames']} training "
+        "frames of the same scene; 'kpts within 1 px' and 'desc cos' compare them "
+        "with their fp32 graph on the query frames.",
+        "",
+        table(
+            rows,
+            [
+                ("setting", "setting", ""),
+                ("opt", "optimization", ""),
+                ("threads intra+inter", "threads", ""),
+                ("arena", "arena", ""),
+                ("median ms", "median_ms", ""),
+                ("p90 ms", "p90_ms", ""),
+                ("p99 ms", "p99_ms", ""),
+                ("median / baseline", f"median_vs_{BASELINE.name.lower()}", ""),
+                ("steady MB", "steady_mb_arena", ""),
+                ("peak MB", "peak_mb_arena", ""),
+                ("steady MB, no arena", "steady_mb_no_arena", ""),
+                ("peak MB, no arena", "peak_mb_no_arena", ""),
+                ("keypoints", "keypoints", ""),
+                ("correct@3px", "correct_3px", ""),
+                ("precision@3px", "precision_3px", ""),
+                ("kpts within 1 px", "keypoints_within_1px", ""),
+                ("desc cos", "descriptor_cosine_median", ""),
+                ("ONNX bytes", "onnx_bytes", ""),
+            ],
+        ),
+    ]
+    if res["failed"]:
+        lines += ["", "Settings that could not be built or loaded:", ""]
+        lines += [f"- `{n}`: {e}" for n, e in res["failed"].items()]
+    return "\n".join(lines) + "\n"
+
+
 def cpu_name() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -280,6 +675,8 @@ def cpu_name() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.memory_probe:
+        return memory_probe(args.memory_probe)
     import onnxruntime
 
     from splatloc_train.synth.generate import generate
@@ -306,6 +703,16 @@ def main(argv: list[str] | None = None) -> int:
         "startup": {},
         "quality": {},
     }
+    if args.matrix:
+        res = run_matrix(args, res)
+        res["machine"]["load_after"] = round(os.getloadavg()[0], 2)
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_bytes(
+            args.out / "extract_matrix.json", json.dumps(res, indent=2).encode()
+        )
+        write_bytes(args.out / "extract_matrix.md", matrix_markdown(res).encode())
+        print(matrix_markdown(res))
+        return 0
     with tempfile.TemporaryDirectory(prefix="bench-extract-") as tmp:
         for w, h in SIZES:
             key = f"{w}x{h}"

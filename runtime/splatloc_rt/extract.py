@@ -25,6 +25,13 @@ INPUT_NAME = "image"
 """Name of the graph input: uint8 [H, W, 3] RGB."""
 OUTPUT_NAMES = ("keypoints", "scores", "descriptors")
 """Graph outputs: float32 [N, 2] (x, y pixels, centres at integers), [N], [N, D]."""
+OPTIMIZATION_LEVELS = {
+    "disabled": "ORT_DISABLE_ALL",
+    "basic": "ORT_ENABLE_BASIC",
+    "extended": "ORT_ENABLE_EXTENDED",
+    "all": "ORT_ENABLE_ALL",
+}
+"""onnxruntime graph optimisation levels by name (``Extractor.from_bytes``)."""
 REQUIRED_METADATA = ("model", "weights_sha256", "height", "width", "descriptor_dim")
 """metadata_props every extractor graph carries (the exporter writes more)."""
 
@@ -167,12 +174,18 @@ class Extractor:
         providers: tuple[str, ...] = ("CPUExecutionProvider",),
         memory_arena: bool = True,
         contract: Contract | None = None,
+        optimization: str = "all",
+        inter_op_threads: int = 1,
     ) -> Extractor:
         """Session on a serialised graph, with ``threads`` intra-op threads, no
         spinning (idle threads would steal the shared cores) and explicit providers.
         ``memory_arena=False`` frees activations after each run instead of keeping
         onnxruntime's arena: resident memory after a 640x480 n16 frame drops from
         ~320 MB to ~85 MB at some latency cost (``splatloc-bench``).
+        ``optimization`` is onnxruntime's graph optimisation level (one of
+        :data:`OPTIMIZATION_LEVELS`); ``inter_op_threads`` > 1 runs independent
+        branches (the pyramid levels) in parallel on that many threads
+        (``benchmarks/bench_extract.py --matrix`` measures both).
         """
         import onnxruntime as ort
 
@@ -181,8 +194,14 @@ class Extractor:
                 f"onnx_bytes must be bytes, got {type(onnx_bytes).__name__}; "
                 "use Extractor.from_path for a file"
             )
-        if int(threads) != threads or threads < 1:
-            raise ValueError(f"threads must be a positive integer, got {threads!r}")
+        for arg, v in (("threads", threads), ("inter_op_threads", inter_op_threads)):
+            if int(v) != v or v < 1:
+                raise ValueError(f"{arg} must be a positive integer, got {v!r}")
+        if optimization not in OPTIMIZATION_LEVELS:
+            raise ValueError(
+                f"optimization must be one of {sorted(OPTIMIZATION_LEVELS)}, "
+                f"got {optimization!r}"
+            )
         providers = tuple(providers)
         unknown = [p for p in providers if p not in ort.get_available_providers()]
         if not providers or unknown:
@@ -192,8 +211,15 @@ class Extractor:
             )
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = int(threads)
-        opts.inter_op_num_threads = 1
-        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.inter_op_num_threads = int(inter_op_threads)
+        opts.execution_mode = (
+            ort.ExecutionMode.ORT_PARALLEL
+            if inter_op_threads > 1
+            else ort.ExecutionMode.ORT_SEQUENTIAL
+        )
+        opts.graph_optimization_level = getattr(
+            ort.GraphOptimizationLevel, OPTIMIZATION_LEVELS[optimization]
+        )
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
         opts.log_severity_level = 3
