@@ -143,6 +143,10 @@ def test_runtime_rejects_bad_construction(exported):
     data = exported["t16"][0]
     with pytest.raises(ValueError, match="threads"):
         Extractor.from_bytes(data, threads=0)
+    with pytest.raises(ValueError, match="inter_op_threads must be a positive"):
+        Extractor.from_bytes(data, inter_op_threads=0)
+    with pytest.raises(ValueError, match="optimization must be one of"):
+        Extractor.from_bytes(data, optimization="fast")
     with pytest.raises(ValueError, match="providers"):
         Extractor.from_bytes(data, providers=("CUDAExecutionProvider-typo",))
     with pytest.raises(ValueError, match="not a loadable ONNX"):
