@@ -55,11 +55,13 @@ FULL_SIZE = (640, 480)
 """Frame size of the matrix's scene; smaller extractor inputs are resized from it."""
 MATRIX_SIZES = ((640, 480), (480, 360), (320, 240))
 PYRAMID, ONE_LEVEL = (1.0, 0.5), (1.0,)
-PRECISIONS = ("fp32", "int8", "int8-all", "fp16")
-"""fp32: the exported graph; int8: static QDQ quantization of the Conv nodes
-(per-channel int8 weights, int8 activations, MinMax calibration); int8-all: the same
-for every op type onnxruntime's QDQ quantizer knows (MaxPool, Resize, TopK, ... too);
-fp16: every float tensor in half precision, the graph's inputs and outputs kept."""
+PRECISIONS = ("fp32", "int8", "int8-s8", "int8-all", "fp16")
+"""fp32: the exported graph; int8: onnxruntime's static QDQ quantization of the Conv
+nodes after its pre-processing (batch norms folded into the convs), per-channel int8
+weights, uint8 activations, MinMax calibration; int8-s8: the same with int8
+activations (``quantize_static``'s default); int8-all: uint8 activations for every op
+type the QDQ quantizer knows (MaxPool, Resize, TopK, ... too); fp16: every float
+tensor in half precision, the graph's inputs and outputs kept."""
 CALIBRATION_FRAMES = 10
 """Training frames (the scene's keyframes) that calibrate the int8 graphs."""
 MEMORY_FRAMES = 5
@@ -410,8 +412,10 @@ def lower_precision(data: bytes, cfg: Config, calibration: list, tmp: Path) -> b
     from onnxruntime.quantization import (
         CalibrationDataReader,
         QuantFormat,
+        QuantType,
         quantize_static,
     )
+    from onnxruntime.quantization.shape_inference import quant_pre_process
 
     images = [
         cv2.resize(f.rgb, cfg.size, interpolation=cv2.INTER_AREA) for f in calibration
@@ -425,17 +429,36 @@ def lower_precision(data: bytes, cfg: Config, calibration: list, tmp: Path) -> b
             rgb = next(self.frames, None)
             return None if rgb is None else {"image": rgb}
 
-    src, dst = tmp / "fp32.onnx", tmp / "int8.onnx"
+    src, pre, dst = tmp / "fp32.onnx", tmp / "pre.onnx", tmp / "int8.onnx"
     src.write_bytes(data)
+    quant_pre_process(src, pre, skip_symbolic_shape=True)
     quantize_static(
-        src,
+        pre,
         dst,
         Frames(),
         quant_format=QuantFormat.QDQ,
         per_channel=True,
-        op_types_to_quantize=["Conv"] if cfg.precision == "int8" else None,
+        activation_type=QuantType.QInt8
+        if cfg.precision == "int8-s8"
+        else QuantType.QUInt8,
+        op_types_to_quantize=None if cfg.precision == "int8-all" else ["Conv"],
     )
     return dst.read_bytes()
+
+
+def int8_convs(data: bytes, tmp: Path) -> str:
+    """ "fused/all": the Conv nodes onnxruntime runs as QLinearConv (int8 arithmetic)
+    after its graph optimisation, of all the graph's convolutions."""
+    import onnx
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.log_severity_level = 3
+    opts.optimized_model_filepath = str(tmp / "optimized.onnx")
+    ort.InferenceSession(data, sess_options=opts, providers=["CPUExecutionProvider"])
+    ops = [n.op_type for n in onnx.load(opts.optimized_model_filepath).graph.node]
+    convs = ops.count("QLinearConv")
+    return f"{convs}/{convs + ops.count('Conv') + ops.count('FusedConv')}"
 
 
 def matrix_methods(configs: list[Config], graphs: dict) -> dict:
@@ -591,6 +614,8 @@ def run_matrix(args: argparse.Namespace, res: dict) -> dict:
             if cfg.precision != "fp32":
                 fp32 = methods[replace(cfg, precision="fp32").name][0]
                 row |= agreement(fp32, methods[cfg.name][0], images)
+            if cfg.precision.startswith("int8"):
+                row["int8_convs"] = int8_convs(data, tmp)
             rows[cfg.name] = row
     res["calibration_frames"] = len(calibration)
     res["matrix"] = rows
@@ -631,7 +656,9 @@ def matrix_markdown(res: dict) -> str:
         f"{PIXEL_THRESHOLD:g} px of the ground truth in 640x480 pixels, means per "
         f"pair. int8 graphs are calibrated on {res['calibration_frames']} training "
         "frames of the same scene; 'kpts within 1 px' and 'desc cos' compare them "
-        "with their fp32 graph on the query frames.",
+        "with their fp32 graph on the query frames; 'int8 convs' counts the "
+        "convolutions onnxruntime runs in int8 (QLinearConv) after optimising the "
+        "graph.",
         "",
         table(
             rows,
@@ -653,6 +680,7 @@ def matrix_markdown(res: dict) -> str:
                 ("precision@3px", "precision_3px", ""),
                 ("kpts within 1 px", "keypoints_within_1px", ""),
                 ("desc cos", "descriptor_cosine_median", ""),
+                ("int8 convs", "int8_convs", ""),
                 ("ONNX bytes", "onnx_bytes", ""),
             ],
         ),
