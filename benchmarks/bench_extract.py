@@ -598,7 +598,11 @@ def run_matrix(args: argparse.Namespace, res: dict) -> dict:
         times = round_robin(methods, images, args.iters, args.warmup)
         latency = summarise(times, BASELINE.name)
         print("[matrix] correct matches")
-        quality_rows = quality(methods, pairs)
+        first = {}  # session options do not change a graph's features: count once
+        for cfg in configs:
+            first.setdefault(cfg.graph, cfg.name)
+        counted = quality({n: methods[n] for n in first.values()}, pairs)
+        quality_rows = {c.name: counted[first[c.graph]] for c in configs}
         rows = {}
         for cfg in configs:
             data, build_s = graphs[cfg.graph]
@@ -652,7 +656,8 @@ def matrix_markdown(res: dict) -> str:
         f"matches: {g['pairs']} query/keyframe pairs of the generated scene (preset "
         f"tiny, seed {res['seed']}, 640x480; median baseline "
         f"{g['baseline_m_median']} m, rotation {g['rotation_deg_median']} deg), "
-        "mutual nearest neighbours, correct within "
+        "mutual nearest neighbours (counted once per graph: session options do "
+        "not change its features), correct within "
         f"{PIXEL_THRESHOLD:g} px of the ground truth in 640x480 pixels, means per "
         f"pair. int8 graphs are calibrated on {res['calibration_frames']} training "
         "frames of the same scene; 'kpts within 1 px' and 'desc cos' compare them "
