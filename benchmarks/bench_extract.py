@@ -571,6 +571,7 @@ def memory_probe(spec: str) -> int:
 def run_matrix(args: argparse.Namespace, res: dict) -> dict:
     """Every :func:`matrix_configs` setting: latency (one round-robin), memory (a
     fresh process each), correct matches and, for int8/fp16, agreement with fp32."""
+    from splatloc_train.data import open_dataset
     from splatloc_train.synth.generate import generate
 
     configs = matrix_configs()
@@ -578,8 +579,6 @@ def run_matrix(args: argparse.Namespace, res: dict) -> dict:
         tmp = Path(tmp)
         print("[matrix] scene")
         generate(tmp / "scene", "tiny", args.seed, size=FULL_SIZE, progress=False)
-        from splatloc_train.data import open_dataset
-
         ds = open_dataset(tmp / "scene")
         step = max(1, len(ds.train) // CALIBRATION_FRAMES)
         calibration = [ds.train[i] for i in range(0, len(ds.train), step)]
