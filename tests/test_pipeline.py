@@ -171,19 +171,6 @@ def test_alpha_export_needs_gaussians(e2e_workspace, tmp_path, capsys):
     assert not out.exists()
 
 
-def test_export_with_one_pyramid_level(e2e_workspace, tmp_path, capsys):
-    from splatloc_export.cli import main as export_main
-
-    out = tmp_path / "one.slmap"
-    ws = str(e2e_workspace[0])
-    assert export_main([ws, str(out), "--extractor-scales", "1"]) == 0
-    with MapFile.open(out) as m:
-        assert m.extractor.max_keypoints == m.budgets.max_keypoints == 1024
-    capsys.readouterr()
-    assert export_main([ws, str(out), "--extractor-scales", "0.5"]) == 2
-    assert "include 1 (the full-resolution level)" in capsys.readouterr().err
-
-
 def test_export_refuses_partial_workspace(tmp_path, capsys):
     from splatloc_export.cli import main as export_main
 

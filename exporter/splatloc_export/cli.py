@@ -32,15 +32,6 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def _scales(text: str) -> tuple[float, ...]:
-    try:
-        return tuple(float(x) for x in text.split(","))
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated scales such as 1,0.5, got {text!r}"
-        ) from e
-
-
 def emit_ply(ws: Workspace, path: Path) -> str:
     """Gaussians when the workspace has them, else the landmarks as small splats
     (colour = saliency, blue to red), both in the INRIA 3DGS PLY layout."""
@@ -110,15 +101,6 @@ def main(argv: list[str] | None = None) -> int:
         help="input size of the query extractor (default: the keyframes' size)",
     )
     p.add_argument(
-        "--extractor-scales",
-        type=_scales,
-        default=(1.0, 0.5),
-        metavar="S[,S...]",
-        help="pyramid levels of the query extractor, of 1, 0.5 and 0.25: 1 is one "
-        "level, faster and lighter, with fewer close-up queries found (README, "
-        "'Decisions'; default: 1,0.5)",
-    )
-    p.add_argument(
         "--max-keypoints",
         type=int,
         default=1024,
@@ -147,7 +129,6 @@ def main(argv: list[str] | None = None) -> int:
             precision=a.precision,
             baked_from=a.baked_from,
             extractor_size=a.extractor_size,
-            extractor_scales=a.extractor_scales,
             max_keypoints=a.max_keypoints,
         )
         contents = export_map(a.workspace, out, cfg)

@@ -78,16 +78,6 @@ class ExportConfig:
             )
         if self.max_keypoints < 1:
             raise ValueError("max_keypoints must be >= 1")
-        scales = tuple(self.extractor_scales)
-        if (
-            1.0 not in scales
-            or len(set(scales)) != len(scales)
-            or not set(scales) <= {1.0, 0.5, 0.25}
-        ):
-            raise ValueError(
-                "extractor_scales must be distinct values of 1, 0.5 and 0.25 and "
-                f"include 1 (the full-resolution level), got {scales}"
-            )
 
 
 REQUIRED_STAGES = ("observe", "field", "landmarks", "keyframes")
