@@ -1,6 +1,8 @@
-"""Feature extractor benchmark: the ONNX ALIKED extractors against OpenCV SIFT and ORB.
+"""Feature extractor benchmark: the ONNX ALIKED and XFeat extractors against OpenCV
+SIFT and ORB.
 
-Latency: the exported graphs (aliked-n16, aliked-t16) through ``splatloc_rt.extract``
+Latency: the exported graphs (aliked-n16, aliked-t16, xfeat) through
+``splatloc_rt.extract``
 and cv2 SIFT / ORB, all on 2 threads, after a warm-up, in round-robin order (one call of
 each method per round, the order rotating), so that load on the shared machine hits all
 methods alike; start-up (export, session creation, first call) is reported apart.
@@ -49,6 +51,8 @@ from splatloc_rt.geometry import invert_pose, transform_points
 
 SIZES = ((640, 480), (320, 240))
 ALIKED = ("aliked-n16", "aliked-t16")
+NETWORKS = (*ALIKED, "xfeat")
+"""The networks of the default run (the option matrix is ALIKED's)."""
 THREADS = 2
 PIXEL_THRESHOLD = 3.0
 FULL_SIZE = (640, 480)
@@ -157,7 +161,7 @@ def make_methods(size: tuple[int, int], max_keypoints: int, startup: dict) -> di
 
     w, h = size
     methods = {}
-    for name in ALIKED:
+    for name in NETWORKS:
         t0 = time.perf_counter()
         data = export_extractor(name, width=w, height=h, max_keypoints=max_keypoints)
         t1 = time.perf_counter()
@@ -301,9 +305,9 @@ def markdown(res: dict) -> str:
         f"{res['versions']['onnxruntime']}, OpenCV {res['versions']['opencv']}. "
         f"Load average before/after: {res['machine']['load_before']} / "
         f"{res['machine']['load_after']} (a shared machine: compare ratios, not "
-        "absolute times). ALIKED = one ONNX graph per size (detection, NMS, top-K, "
-        f"descriptors inside), max {res['max_keypoints']} keypoints; SIFT/ORB with "
-        f"nfeatures={res['max_keypoints']}, grayscale conversion included.",
+        "absolute times). ONNX = one graph per network and size (detection, NMS, "
+        f"top-K, descriptors inside), max {res['max_keypoints']} keypoints; SIFT/ORB "
+        f"with nfeatures={res['max_keypoints']}, grayscale conversion included.",
         "",
         f"## Latency ({res['iters']} round-robin rounds after {res['warmup']} warm-up)",
         "",
