@@ -182,12 +182,7 @@ class Aliked(nn.Module):
 
     def encode(self, image: torch.Tensor) -> Encoded:
         """Encoder and per-scale projections of float RGB [B, 3, H, W] in [0, 1]."""
-        h, w = image.shape[-2:]
-        pad_h, pad_w = (-h) % PAD_MULTIPLE, (-w) % PAD_MULTIPLE
-        top, left = pad_h // 2, pad_w // 2
-        # Unconditional pad (zero-size when aligned): keeps an exported graph
-        # free of shape-dependent branches.
-        x = F.pad(image, (left, pad_w - left, top, pad_h - top), mode="replicate")
+        x, frame = pad_to_multiple(image)
         x1 = self.block1(x)
         x2 = self.block2(F.avg_pool2d(x1, 2))
         x3 = self.block3(F.avg_pool2d(x2, 4))
@@ -196,7 +191,7 @@ class Aliked(nn.Module):
         maps = tuple(
             F.selu(c(xi)) for c, xi in zip(convs, (x1, x2, x3, x4), strict=True)
         )
-        return Encoded(maps, top, left, int(h), int(w))
+        return Encoded(maps, frame)
 
     def score_map(self, enc: Encoded) -> torch.Tensor:
         """Score map [B, 1, H, W] in (0, 1).
@@ -210,13 +205,13 @@ class Aliked(nn.Module):
         x = F.conv2d(enc.maps[0], weight[:, :q])
         for i, m in enumerate(enc.maps[1:], start=1):
             x = x + _upsample(F.conv2d(m, weight[:, i * q : (i + 1) * q]), full)
-        return enc.crop(torch.sigmoid(self.score_head[1:](x)))
+        return enc.frame.crop(torch.sigmoid(self.score_head[1:](x)))
 
     def descriptor_map(self, enc: Encoded) -> torch.Tensor:
         """Dense descriptor map [B, dim, H, W], unit L2 norm per pixel."""
         full = enc.maps[0].shape[-2:]
         maps = [enc.maps[0], *(_upsample(m, full) for m in enc.maps[1:])]
-        return enc.crop(F.normalize(torch.cat(maps, dim=1), p=2.0, dim=1))
+        return enc.frame.crop(F.normalize(torch.cat(maps, dim=1), p=2.0, dim=1))
 
     def describe(self, enc: Encoded, xy: torch.Tensor) -> torch.Tensor:
         """Descriptors [N, dim] at points ``xy`` [N, 2] of image 0: equal to
@@ -226,7 +221,7 @@ class Aliked(nn.Module):
         full_h, full_w = enc.maps[0].shape[-2:]
 
         def at_pixels(yi: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
-            yi, xi = yi + enc.top, xi + enc.left
+            yi, xi = yi + enc.frame.top, xi + enc.frame.left
             first = enc.maps[0].reshape(self.dim // 4, -1)  # batch 1
             parts = [first.index_select(1, yi * full_w + xi).t()]
             for m in enc.maps[1:]:
@@ -239,7 +234,7 @@ class Aliked(nn.Module):
                 parts.append(bilinear_sample(m, src.to(m.dtype)))
             return F.normalize(torch.cat(parts, dim=1), p=2.0, dim=1)
 
-        d = bilinear(at_pixels, xy, enc.height, enc.width)
+        d = bilinear(at_pixels, xy, enc.frame.height, enc.frame.width)
         return F.normalize(d, p=2.0, dim=1)
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -249,11 +244,9 @@ class Aliked(nn.Module):
         return self.descriptor_map(enc), self.score_map(enc)
 
 
-class Encoded(NamedTuple):
-    """Per-scale projected maps of the padded image, and where the image lies in it."""
+class Frame(NamedTuple):
+    """Where an image lies in its padded copy (:func:`pad_to_multiple`)."""
 
-    maps: tuple[torch.Tensor, ...]
-    """[B, dim/4, H/s, W/s] for s = 1, 2, 8, 32 (padded size)."""
     top: int
     """Padding rows above the image."""
     left: int
@@ -268,6 +261,27 @@ class Encoded(NamedTuple):
         return x[
             ..., self.top : self.top + self.height, self.left : self.left + self.width
         ]
+
+
+def pad_to_multiple(image: torch.Tensor) -> tuple[torch.Tensor, Frame]:
+    """``image`` [B, C, H, W] replicate-padded to sides that are multiples of
+    :data:`PAD_MULTIPLE`, the padding split evenly, and where the image lies."""
+    h, w = image.shape[-2:]
+    pad_h, pad_w = (-h) % PAD_MULTIPLE, (-w) % PAD_MULTIPLE
+    top, left = pad_h // 2, pad_w // 2
+    # Unconditional pad (zero-size when aligned): keeps an exported graph free of
+    # shape-dependent branches.
+    x = F.pad(image, (left, pad_w - left, top, pad_h - top), mode="replicate")
+    return x, Frame(top, left, int(h), int(w))
+
+
+class Encoded(NamedTuple):
+    """Per-scale projected maps of the padded image, and where the image lies in it."""
+
+    maps: tuple[torch.Tensor, ...]
+    """[B, dim/4, H/s, W/s] for s = 1, 2, 8, 32 (padded size)."""
+    frame: Frame
+    """Where the image lies in the padded maps."""
 
 
 def _upsample(x: torch.Tensor, size) -> torch.Tensor:

@@ -32,7 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .aliked import PAD_MULTIPLE
+from .aliked import Frame, pad_to_multiple
 from .weights import load_state_dict
 
 DIM = 64
@@ -73,20 +73,8 @@ class XFeatEncoded(NamedTuple):
     """[1, 65, Hp/8, Wp/8] keypoint logits (64 cell positions and a dustbin)."""
     reliability: torch.Tensor
     """[1, 1, Hp/8, Wp/8] in (0, 1)."""
-    top: int
-    """Padding rows above the image."""
-    left: int
-    """Padding columns left of the image."""
-    height: int
-    """Image height."""
-    width: int
-    """Image width."""
-
-    def crop(self, x: torch.Tensor) -> torch.Tensor:
-        """The image's part of a full-resolution padded map."""
-        return x[
-            ..., self.top : self.top + self.height, self.left : self.left + self.width
-        ]
+    frame: Frame
+    """Where the image lies in the padded maps."""
 
 
 class XFeat(nn.Module):
@@ -144,10 +132,7 @@ class XFeat(nn.Module):
 
     def encode(self, image: torch.Tensor) -> XFeatEncoded:
         """Maps of float RGB [1, 3, H, W] in [0, 1]."""
-        h, w = image.shape[-2:]
-        pad_h, pad_w = (-h) % PAD_MULTIPLE, (-w) % PAD_MULTIPLE
-        top, left = pad_h // 2, pad_w // 2
-        x = F.pad(image, (left, pad_w - left, top, pad_h - top), mode="replicate")
+        x, frame = pad_to_multiple(image)
         # The published model reads 0-255 values; instance norm removes the scale
         # but not its epsilon, so keep the scale.
         x = self.norm(x.mean(dim=1, keepdim=True) * 255.0)
@@ -162,13 +147,7 @@ class XFeat(nn.Module):
         feats = self.block_fusion(x3 + x4 + x5)
         logits = self.keypoint_head(_cells(x))
         return XFeatEncoded(
-            F.normalize(feats, p=2.0, dim=1),
-            logits,
-            self.heatmap_head(feats),
-            top,
-            left,
-            int(h),
-            int(w),
+            F.normalize(feats, p=2.0, dim=1), logits, self.heatmap_head(feats), frame
         )
 
     def score_map(self, enc: XFeatEncoded) -> torch.Tensor:
@@ -177,13 +156,13 @@ class XFeat(nn.Module):
         rel = F.interpolate(
             enc.reliability, size=prob.shape[-2:], mode="bilinear", align_corners=False
         )
-        return enc.crop(prob * rel)
+        return enc.frame.crop(prob * rel)
 
     def describe(self, enc: XFeatEncoded, xy: torch.Tensor) -> torch.Tensor:
         """Descriptors [N, 64] at image points ``xy`` [N, 2]: bicubic reads of the
         1/8 map, re-normalised."""
         hp, wp = enc.descriptors.shape[-2] * CELL, enc.descriptors.shape[-1] * CELL
-        offset = torch.tensor([enc.left, enc.top], dtype=xy.dtype)
+        offset = torch.tensor([enc.frame.left, enc.frame.top], dtype=xy.dtype)
         scale = torch.tensor([2.0 / (wp - 1), 2.0 / (hp - 1)], dtype=xy.dtype)
         grid = ((xy + offset) * scale - 1.0).reshape(1, 1, -1, 2)
         d = F.grid_sample(
@@ -193,13 +172,14 @@ class XFeat(nn.Module):
 
     def descriptor_map(self, enc: XFeatEncoded) -> torch.Tensor:
         """Dense descriptor map [1, 64, H, W]: :meth:`describe` at every pixel."""
+        h, w = enc.frame.height, enc.frame.width
         ys, xs = torch.meshgrid(
-            torch.arange(enc.height, dtype=torch.float32),
-            torch.arange(enc.width, dtype=torch.float32),
+            torch.arange(h, dtype=torch.float32),
+            torch.arange(w, dtype=torch.float32),
             indexing="ij",
         )
         d = self.describe(enc, torch.stack((xs, ys), dim=-1).reshape(-1, 2))
-        return d.t().reshape(1, DIM, enc.height, enc.width)
+        return d.t().reshape(1, DIM, h, w)
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Dense maps of float RGB [1, 3, H, W] in [0, 1]: descriptors
