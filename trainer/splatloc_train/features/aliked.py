@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .keypoints import bilinear, bilinear_sample
-from .weights import load_state_dict
+from .weights import load_pretrained
 
 PAD_MULTIPLE = 32
 """Input sides are padded (replicate, split evenly) to a multiple of this: the encoder
@@ -174,11 +174,7 @@ class Aliked(nn.Module):
         must match a parameter or buffer, and every parameter and buffer must be
         loaded (strict load). ``weights_kwargs`` go to :func:`.weights.weights_path`.
         """
-        state = load_state_dict(name, **weights_kwargs)
-        state = {k: v for k, v in state.items() if not k.startswith(UNUSED_PREFIXES)}
-        model = cls(name)
-        model.load_state_dict(state, strict=True)
-        return model.eval().requires_grad_(False)
+        return load_pretrained(cls(name), UNUSED_PREFIXES, **weights_kwargs)
 
     def encode(self, image: torch.Tensor) -> Encoded:
         """Encoder and per-scale projections of float RGB [B, 3, H, W] in [0, 1]."""

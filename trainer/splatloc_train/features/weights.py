@@ -184,6 +184,17 @@ def weights_path(
     return path
 
 
+def load_pretrained(model, unused_prefixes: tuple[str, ...], **kwargs):
+    """``model`` (whose ``name`` is a key of :data:`WEIGHTS`) with its verified
+    weights, in eval mode without gradients. Strict: every entry of the file except
+    those under ``unused_prefixes`` must match a parameter or buffer, and every one
+    must be loaded; ``kwargs`` go to :func:`weights_path`."""
+    state = load_state_dict(model.name, **kwargs)
+    state = {k: v for k, v in state.items() if not k.startswith(unused_prefixes)}
+    model.load_state_dict(state, strict=True)
+    return model.eval().requires_grad_(False)
+
+
 def load_state_dict(name: str, **kwargs) -> dict:
     """The verified state dict of ``name`` (torch tensors on CPU); ``kwargs`` go to
     :func:`weights_path`."""

@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .aliked import Frame, pad_to_multiple
-from .weights import load_state_dict
+from .weights import load_pretrained
 
 DIM = 64
 """Descriptor dimension."""
@@ -124,11 +124,7 @@ class XFeat(nn.Module):
     def pretrained(cls, name: str = "xfeat", **weights_kwargs) -> XFeat:
         """The network with the verified published weights, in eval mode (strict
         load of every entry except :data:`UNUSED_PREFIXES`)."""
-        state = load_state_dict(name, **weights_kwargs)
-        state = {k: v for k, v in state.items() if not k.startswith(UNUSED_PREFIXES)}
-        model = cls(name)
-        model.load_state_dict(state, strict=True)
-        return model.eval().requires_grad_(False)
+        return load_pretrained(cls(name), UNUSED_PREFIXES, **weights_kwargs)
 
     def encode(self, image: torch.Tensor) -> XFeatEncoded:
         """Maps of float RGB [1, 3, H, W] in [0, 1]."""
