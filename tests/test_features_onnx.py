@@ -109,7 +109,7 @@ def test_graph_contract(exported, key):
     assert b"stack_trace" not in data and b"splatloc_train/" not in data
     meta = {p.key: p.value for p in model.metadata_props}
     assert meta["model"] == name
-    assert meta["weights_sha256"] == W.WEIGHTS_SHA256[name]
+    assert meta["weights_sha256"] == W.WEIGHTS[name].sha256
     assert (meta["width"], meta["height"]) == (str(w), str(h))
     assert "uint8" in meta["input"] and "RGB" in meta["input"]
     assert json.loads(meta["keypoint_config"])["max_keypoints"] == k

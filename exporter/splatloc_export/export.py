@@ -121,7 +121,7 @@ def workspace_hash(ws: Workspace) -> str:
 def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapContents:
     """Collect everything a map holds from a finished workspace."""
     from splatloc_train import artifacts as art
-    from splatloc_train.features.weights import WEIGHTS_SHA256
+    from splatloc_train.features.weights import WEIGHTS
 
     from .onnx_decoder import export_decoder
     from .onnx_extractor import export_extractor
@@ -150,7 +150,7 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
     extractor = ExtractorGraph(
         model=graph,
         model_name=extractor_name,
-        weights_sha256=WEIGHTS_SHA256[extractor_name],
+        weights_sha256=WEIGHTS[extractor_name].sha256,
         input_width=ew,
         input_height=eh,
         max_keypoints=total_kp,
@@ -198,7 +198,7 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
             toolkit_version=__version__,
             source_workspace_hash=workspace_hash(ws),
             extractor_name=extractor_name,
-            weights_sha256=WEIGHTS_SHA256[extractor_name],
+            weights_sha256=WEIGHTS[extractor_name].sha256,
             created_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         ),
         budgets=Budgets(

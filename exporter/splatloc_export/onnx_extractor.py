@@ -55,7 +55,7 @@ def export_extractor(
     from splatloc_train.features.extractor import TorchExtractor
     from splatloc_train.features.keypoints import KeypointConfig
     from splatloc_train.features.networks import network
-    from splatloc_train.features.weights import WEIGHTS_SHA256
+    from splatloc_train.features.weights import WEIGHTS
     from splatloc_train.workspace import write_bytes
 
     for arg, v in (("width", width), ("height", height)):
@@ -75,7 +75,7 @@ def export_extractor(
     )
     metadata = {
         "model": name,
-        "weights_sha256": WEIGHTS_SHA256[name],
+        "weights_sha256": WEIGHTS[name].sha256,
         "width": str(int(width)),
         "height": str(int(height)),
         "input": f"{INPUT_NAME}: uint8 [{height}, {width}, 3], RGB, HWC, 0-255",

@@ -4,10 +4,10 @@ selection shared by mapping and the exported query extractor."""
 from .aliked import Aliked
 from .extractor import TorchExtractor
 from .keypoints import KeypointConfig, detect, select_keypoints
-from .weights import WEIGHTS_SHA256, WeightsError, weights_path
+from .weights import WEIGHTS, WeightsError, weights_path
 
 __all__ = [
-    "WEIGHTS_SHA256",
+    "WEIGHTS",
     "Aliked",
     "KeypointConfig",
     "TorchExtractor",

@@ -48,7 +48,7 @@ VARIANTS = {
     "aliked-t16": AlikedWidths(8, 16, 32, 64, 64),
     "aliked-n16": AlikedWidths(16, 32, 64, 128, 128),
 }
-"""Supported variants, keyed like :data:`.weights.WEIGHTS_SHA256`."""
+"""Supported variants, keyed like :data:`.weights.WEIGHTS`."""
 
 
 class DeformConv3x3(nn.Module):

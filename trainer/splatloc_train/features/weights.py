@@ -61,9 +61,6 @@ WEIGHTS = {
 }
 """Every supported network's weights file."""
 
-WEIGHTS_SHA256 = {name: w.sha256 for name, w in WEIGHTS.items()}
-"""SHA-256 of each supported weights file, by network name."""
-
 
 class WeightsError(RuntimeError):
     """Weights could not be fetched, or a file does not have the expected checksum."""
