@@ -143,13 +143,13 @@ def test_report_section_and_plot_show_every_method(tmp_path):
     a = np.array([5.0, 20.0, 35.0])
     res = np.array([0.9, 0.5, 0.1])
     results = {"ours": view_bins(t, r, s, a, res), "SIFT": view_bins(t, r, s, a, res)}
-    text = "\n".join(_viewpoint_section(results))
+    text = _viewpoint_section(results)
     assert "| scale | 1-1.5x | 1 | 1 | 100.0 | 0 | 100.0 |" in text
     assert "ours 5cm/5° %" in text and "SIFT wrong" in text
     assert "| scale | 3-4x | 0 | 1 | – | 0 | 100.0 |" in text  # infeasible, shown
     plot_view_bins(results, tmp_path / "bins.png")
     assert (tmp_path / "bins.png").stat().st_size > 10_000
-    assert _viewpoint_section({}) == []
+    assert _viewpoint_section({}) == ""
 
 
 def test_cli_writes_a_test_only_viewpoint_split(tmp_path, capsys):

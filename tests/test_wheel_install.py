@@ -130,6 +130,7 @@ def test_wheel_carries_the_licences_and_only_our_packages(wheel):
     licences = [n for n in names if "/licenses/" in n]
     assert any(n.endswith("/licenses/LICENSE") for n in licences), licences
     assert any(n.endswith("ALIKED-BSD-3.txt") for n in licences), licences
+    assert "splatloc_eval/templates/report.md" in names  # the demo report's prose
     assert "License-Expression: Apache-2.0" in meta
     top = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert top == {"splatloc_rt", "splatloc_train", "splatloc_export", "splatloc_eval"}

@@ -1,9 +1,12 @@
 """Figures and the Markdown report of the demo: errors along the test trajectory,
 matched keypoints on query frames, and the AR overlay (a virtual object drawn with
-the estimated pose next to the ground-truth one)."""
+the estimated pose next to the ground-truth one). The report's prose lives in
+``templates/`` (Markdown with ``$field`` slots), the code fills in numbers only."""
 
 from __future__ import annotations
 
+import string
+from importlib import resources
 from pathlib import Path
 
 import cv2
@@ -146,6 +149,20 @@ def ar_overlay(
             cv2.putText(canvas, text, (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale,
                         col, thick, cv2.LINE_AA)  # fmt: skip
     save_small(path, canvas)
+
+
+def render(template: str, **fields: object) -> str:
+    """``templates/<template>`` with every ``$field`` filled; a slot without a
+    field and a field without a slot both raise, so prose and code cannot drift."""
+    text = resources.files(__package__).joinpath("templates", template).read_text()
+    t = string.Template(text)
+    slots = set(t.get_identifiers())
+    if slots != set(fields):
+        raise KeyError(
+            f"template {template}: slots without a field {sorted(slots - set(fields))}"
+            f", fields without a slot {sorted(set(fields) - slots)}"
+        )
+    return t.substitute({k: str(v) for k, v in fields.items()}).strip("\n") + "\n"
 
 
 def table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:

@@ -108,7 +108,7 @@ def evaluate_sequence(
 def judged_fields(res, T_wc: np.ndarray | None) -> dict:
     """The acceptance fields of one result: confidence, ambiguous, evidence, and the
     error of the pose hypothesis (accepted or not; inf without one or without ground
-    truth), so that :mod:`benchmarks.rejection` can move the threshold afterwards."""
+    truth), so that :mod:`splatloc_eval.rejection` can move the threshold afterwards."""
     out = {
         "confidence": float(getattr(res, "confidence", 0.0)),
         "ambiguous": bool(getattr(res, "ambiguous", False)),

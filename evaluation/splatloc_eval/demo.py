@@ -33,6 +33,7 @@ from .report import (
     draw_matches,
     plot_errors,
     plot_view_bins,
+    render,
     save_small,
     table,
 )
@@ -510,41 +511,23 @@ def write_index(
         {"stage": k, "median": v["median"], "p90": v["p90"], "p99": v["p99"]}
         for k, v in st.items()
     ]
-    text = [
-        "# SplatLoc toolkit — demo report",
-        "",
-        f"Scene: generated `{meta['preset']}` preset (seed {meta['seed']}), "
-        f"{meta['train_frames']} training frames, {meta['test_frames']} held-out test "
-        f"frames from a separate trajectory. Every method below localizes the same "
-        f"test frames; a failure counts as an infinite error (never dropped). "
-        f"Made by `splatloc-demo` on {time.strftime('%Y-%m-%d')} on a 2-core CPU "
-        f"machine; timings are medians.",
-        "",
-        "## Our map against the baselines",
-        "",
-        table(rows, cols),
-        "",
-        "Median latency per stage (ms; medians of each stage separately, so they "
-        "need not add up to the total):",
-        "",
-        table(
+    su = bench["startup"]
+    text = render(
+        "report.md",
+        preset=meta["preset"],
+        seed=meta["seed"],
+        train_frames=meta["train_frames"],
+        test_frames=meta["test_frames"],
+        date=time.strftime("%Y-%m-%d"),
+        results_table=table(rows, cols),
+        stages_table=table(
             rows,
             [("method", "name", "")]
             + [(k, f"ms_{k}", ".1f") for k in STAGES]
             + [("total", "total", ".0f")],
         ),
-        "",
-        "Method notes:",
-        "",
-        *[f"- **{r['name']}**: {r['description']}" for r in rows],
-        "",
-        "## Errors along the test trajectory",
-        "",
-        "![errors](errors.png)",
-        "",
-        "## Latency of our map (per stage, one process, 640x480 or the map's size)",
-        "",
-        table(
+        method_notes="\n".join(f"- **{r['name']}**: {r['description']}" for r in rows),
+        latency_table=table(
             lat_rows,
             [
                 ("stage", "stage", ""),
@@ -553,41 +536,23 @@ def write_index(
                 ("p99 ms", "p99", ".1f"),
             ],
         ),
-        "",
-        f"Start-up: map open + validation {bench['startup']['map_open_ms']:.1f} ms, "
-        f"localizer creation {bench['startup']['localizer_create_ms']:.0f} ms, first "
-        f"frame {bench['startup']['first_frame_ms']:.0f} ms. Peak resident memory of "
-        f"the benchmark process (three localizers): {bench['peak_rss_mb']:.0f} MB.",
-        "",
-        "![latency vs accuracy](latency_accuracy.png)",
-        "",
-        *_viewpoint_section(viewpoint),
-        rejection,
-        "",
-        *_gaussian_section(gauss),
-        "## Matches on test frames",
-        "",
-        "Green: PnP inliers; red: matches RANSAC rejected.",
-        "",
-        *[f"![matches {i}](matches_{i}.png)" for i in figs],
-        "",
-        "## AR overlay",
-        "",
-        "A virtual cube placed in the world 1.2 m in front of the true camera, drawn "
-        "with the estimated pose (left) and the ground-truth pose (right); the last "
-        "frame is the hardest of the test trajectory (a failure when there is one, "
-        "else the largest error).",
-        "",
-        *[f"![ar {i}](ar_{i}.png)" for i in figs],
-        "",
-    ]
-    (out / "report" / "index.md").write_text("\n".join(text))
+        map_open_ms=f"{su['map_open_ms']:.1f}",
+        localizer_create_ms=f"{su['localizer_create_ms']:.0f}",
+        first_frame_ms=f"{su['first_frame_ms']:.0f}",
+        peak_rss_mb=f"{bench['peak_rss_mb']:.0f}",
+        viewpoint_section=_viewpoint_section(viewpoint),
+        rejection_section=rejection,
+        gaussian_section=_gaussian_section(gauss),
+        match_figures="\n".join(f"![matches {i}](matches_{i}.png)" for i in figs),
+        ar_figures="\n".join(f"![ar {i}](ar_{i}.png)" for i in figs),
+    )
+    (out / "report" / "index.md").write_text(text)
 
 
-def _viewpoint_section(results: dict[str, list[dict]]) -> list[str]:
+def _viewpoint_section(results: dict[str, list[dict]]) -> str:
     """Recall per viewpoint bin, the methods side by side, and the plot."""
     if not results:
-        return []
+        return ""
     names = list(results)
 
     def pct(r: dict, n_key: str, key: str) -> str:
@@ -621,34 +586,12 @@ def _viewpoint_section(results: dict[str, list[dict]]) -> list[str]:
             (f"{n} wrong", f"{n}_wrong", ""),
             (f"{n} % of all", f"{n}_all", ""),
         ]
-    return [
-        "## Views the mapping never took",
-        "",
-        "The same map on a second test split of the same scene "
-        "(`splatloc-synth --overlap viewpoint`): views up to 4x closer or "
-        "farther and up to 45° off the training views. Each frame is binned by "
-        "its pixel-footprint ratio and viewing-angle change to its best training "
-        "view (meta.json, `splatloc_train.synth.coverage`). A frame that no "
-        "single training view resolves to within 2x on 30 % of its pixels is "
-        "*infeasible* and counted apart, where only wrong poses count. 'frames': "
-        "the feasible frames of the bin; 'wrong': accepted poses more than 5 cm "
-        "or 5° off; '% of all': recall over every frame of the bin, infeasible "
-        "ones included.",
-        "",
-        table(rows, cols),
-        "",
-        "![recall per viewpoint bin](viewpoint_bins.png)",
-        "",
-    ]
+    return render("viewpoint.md", bins_table=table(rows, cols))
 
 
-def _gaussian_section(gauss: list[dict]) -> list[str]:
+def _gaussian_section(gauss: list[dict]) -> str:
     if not gauss:
-        return [
-            "Gaussian rows (alpha-blended features, learned scores, Lreg ablation) "
-            "are left out: run `splatloc-demo --gaussians` for them.",
-            "",
-        ]
+        return render("gaussians_skipped.md")
     cols = [
         ("Gaussian preset", "preset", ""),
         ("Gaussians", "gaussians", ","),
@@ -662,25 +605,7 @@ def _gaussian_section(gauss: list[dict]) -> list[str]:
         ("PCA variance kept %", "explained", ".1f"),
         ("alpha render cosine", "render_cos", ".3f"),
     ]
-    return [
-        "## Gaussian maps",
-        "",
-        table(gauss, cols),
-        "",
-        "PSNR/SSIM: renders at 10 held-out test poses vs the ground truth at "
-        "640x480 (LPIPS needs network weights that cannot be fetched here); "
-        "'covered' counts only the pixels the map renders (alpha >= 0.5): the test "
-        "path sees wall parts no training view saw, which render black. Key scale: "
-        "the "
-        "median largest axis of the key Gaussians, which Lreg pulls to "
-        "delta (1 - marker). Alpha render cosine: decoded alpha-blended latents vs "
-        "the keyframes' descriptor maps, per pixel.",
-        "",
-        "Render | ground truth | rendered landmark score:",
-        "",
-        "![gaussians](gaussians_render.png)",
-        "",
-    ]
+    return render("gaussians.md", gaussians_table=table(gauss, cols))
 
 
 def main(argv: list[str] | None = None) -> int:
