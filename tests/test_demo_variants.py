@@ -2,11 +2,11 @@
 
 from dataclasses import replace
 
-from splatloc_eval.demo import (
+from splatloc_eval.demo import _fork_source
+from splatloc_eval.variants import (
     VARIANTS_FULL,
     VARIANTS_GAUSSIANS,
     VARIANTS_QUICK,
-    _fork_source,
     train_config,
 )
 from splatloc_export.export import CHOICES

@@ -3,13 +3,14 @@
 generate the scene -> train the workspace -> export maps -> evaluate our map and the
 baselines on the same test frames (each in its own torch-free process, so peak memory
 is the runtime's) -> latency/memory benchmark -> ``report/index.md`` with figures.
-Every step reuses what a previous run left in ``--out``, so a re-run is quick.
+Every step reuses what a previous run left in ``--out``, so a re-run is quick. The
+rows are in :mod:`.variants`, the figures in :mod:`.report`, the prose in
+``templates/``.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import logging
 import subprocess
@@ -37,161 +38,15 @@ from .report import (
     save_small,
     table,
 )
-
-
-@dataclasses.dataclass(frozen=True)
-class Variant:
-    """One row of the comparison: a workspace config and an export config."""
-
-    name: str
-    """Row label."""
-    description: str
-    """What the row shows."""
-    landmarks: int | None = None
-    """Landmarks to select (None: the preset's); a huge number = all candidates."""
-    selection: str = "saliency"
-    """"saliency" (Algorithm 1) or "uniform" random subsampling."""
-    descriptors: str = "baked"
-    """Export mode: baked / decoder."""
-    precision: str = "fp16"
-    """Baked descriptor storage."""
-    baked_from: str = "fused"
-    """Baked from the fused volume, the distilled field or the Gaussians' alpha-
-    blended latents."""
-    runtime_descriptors: str = "auto"
-    """What the runtime decodes with (auto / baked / decoder)."""
-    extractor: str = "aliked-n16"
-    """Feature network of the whole workspace (a t16 map is trained from scratch)."""
-    gaussians: str | None = None
-    """Gaussian preset trained into the workspace (``--gaussians`` rows only)."""
-    landmark_score: str = "spawn"
-    """``Sig`` of the saliency: the spawn pixel's score or the learned one."""
-    novel_views: bool = False
-    """Merge descriptors of virtual views into the landmarks' (stage novel_views)."""
-
-    @property
-    def ws_key(self) -> str:
-        key = f"{self.selection}_{self.landmarks or 'default'}"
-        if self.novel_views:
-            key += "_novel-views"
-        if self.extractor != "aliked-n16":
-            key += f"_{self.extractor}"
-        if self.gaussians is not None:
-            key += f"_gs-{self.gaussians}_{self.landmark_score}"
-        return key
-
-    @property
-    def map_key(self) -> str:
-        """Name of the row's map file: its workspace and every export choice."""
-        return f"{self.ws_key}_{self.descriptors}_{self.precision}_{self.baked_from}"
-
-
-ALL = 10**9
-
-VARIANTS_FULL = (
-    Variant("SplatLoc-rt (ours)", "saliency landmarks, fused descriptors, fp16"),
-    Variant(
-        "ours, novel views",
-        "as ours, descriptors merged with those of the keyframes re-rendered 35° "
-        "to either side (splatloc-train --novel-views)",
-        novel_views=True,
-    ),
-    Variant("ours, int8", "as ours, descriptors int8 + scale", precision="int8"),
-    Variant(
-        "ours, field baked",
-        "descriptors baked from the distilled field",
-        baked_from="field",
-    ),
-    Variant(
-        "ours, decoder",
-        "ONNX hash-grid decoder evaluated at run time",
-        descriptors="decoder",
-        runtime_descriptors="decoder",
-    ),
-    Variant(
-        "ours, t16",
-        "as ours with the ALIKED-t16 extractor (64-d), mapped from scratch",
-        extractor="aliked-t16",
-    ),
-    Variant(
-        "stored descriptors",
-        "every candidate (one per 2 cm voxel), fp32, "
-        "no selection (PNeRFLoc/hloc-style)",
-        landmarks=ALL,
-        precision="fp32",
-    ),
-    Variant(
-        "saliency 1000", "greedy saliency selection, 1000 landmarks", landmarks=1000
-    ),
-    Variant(
-        "uniform 1000",
-        "uniform random 1000 landmarks",
-        landmarks=1000,
-        selection="uniform",
-    ),
-    Variant("saliency 500", "greedy saliency selection, 500 landmarks", landmarks=500),
-    Variant(
-        "uniform 500",
-        "uniform random 500 landmarks",
-        landmarks=500,
-        selection="uniform",
-    ),
-    Variant(
-        "uniform 5000",
-        "uniform random 5000 landmarks",
-        landmarks=5000,
-        selection="uniform",
-    ),
+from .variants import (
+    VARIANTS_FULL,
+    VARIANTS_GAUSSIANS,
+    VARIANTS_QUICK,
+    VIEWPOINT_ABLATIONS,
+    VIEWPOINT_ROWS,
+    Variant,
+    train_config,
 )
-VARIANTS_GAUSSIANS = (
-    Variant(
-        "alpha-blended, per Gaussian",
-        "LangSplat-style: 16-d latents per Gaussian fitted by alpha-blended "
-        "rendering of the keyframes' descriptor maps, PCA decoder; each landmark "
-        "takes its key Gaussian's own latent (same landmarks as ours)",
-        baked_from="alpha",
-        gaussians="fast",
-    ),
-    Variant(
-        "alpha-blended, rendered",
-        "the same latents, rendered in each landmark's spawning keyframe and "
-        "sampled at its pixel",
-        baked_from="alpha-rendered",
-        gaussians="fast",
-    ),
-    Variant(
-        "learned scores",
-        "as ours, Sig = the Gaussians' learned landmark score (Lreg on)",
-        gaussians="fast",
-        landmark_score="learned",
-    ),
-    Variant(
-        "learned scores, no Lreg",
-        "as learned scores, Gaussians trained without the key-Gaussian regularizer",
-        gaussians="fast-noreg",
-        landmark_score="learned",
-    ),
-)
-"""Rows that need the Gaussian map (``--gaussians``: two trainings of ~20 min)."""
-VARIANTS_QUICK = tuple(
-    v
-    for v in VARIANTS_FULL
-    if v.name
-    in (
-        "SplatLoc-rt (ours)",
-        "ours, novel views",
-        "stored descriptors",
-        "saliency 1000",
-        "uniform 1000",
-    )
-)
-VIEWPOINT_ROWS = ("SplatLoc-rt (ours)", "ours, novel views")
-"""Rows also evaluated on the viewpoint split (beside the SIFT baseline)."""
-VIEWPOINT_ABLATIONS = {
-    "ours, no zoom": ("query_warps=90:1,-90:1,45:1,-45:1",),
-    "ours, no warps": ("query_warps=",),
-}
-"""The main map on the viewpoint split with these LocalizerOptions (NAME=VALUE)."""
 
 
 def log(msg: str) -> None:
@@ -242,37 +97,6 @@ def step_other_place(out: Path, preset: str, seed: int) -> Path:
 REJECT_SYNTHETIC = 40
 """Must-reject frames per kind (blank, noise, blur, over-, under-exposed) made from
 the test split for the main map's evaluation: 200 beside the other place."""
-
-
-def train_config(preset: str, v: Variant | None = None):
-    from splatloc_train.novel_views import NOVEL_VIEW_YAWS, NovelViewConfig
-    from splatloc_train.train import DEFAULT_PRESET, PRESETS
-
-    cfg = PRESETS[DEFAULT_PRESET]
-    if preset == "tiny":  # a CI-sized scene: smaller field, fewer landmarks
-        cfg = dataclasses.replace(
-            cfg,
-            surface_samples=40_000,
-            selection=dataclasses.replace(cfg.selection, n_landmarks=1000),
-        )
-    if v is not None:
-        if v.landmarks is not None:
-            cfg = dataclasses.replace(
-                cfg,
-                selection=dataclasses.replace(cfg.selection, n_landmarks=v.landmarks),
-            )
-        cfg = dataclasses.replace(
-            cfg,
-            landmark_selection=v.selection,
-            extractor=v.extractor,
-            gaussians=v.gaussians,
-            landmark_score=v.landmark_score,
-        )
-        if v.novel_views:
-            cfg = dataclasses.replace(
-                cfg, novel_views=NovelViewConfig(yaw_deg=NOVEL_VIEW_YAWS)
-            )
-    return cfg
 
 
 def step_train(out: Path, data: Path, preset: str, variants) -> dict[str, Path]:
