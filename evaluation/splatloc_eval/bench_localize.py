@@ -13,11 +13,17 @@ DIR main``): a child process imports ``splatloc_rt`` from ``DIR/runtime`` and
 localizes each frame in lockstep with this one, the two taking turns at going first,
 so that machine load hits both alike; the report compares per-stage percentiles, the
 stages after extraction as a share of extraction, accuracy and how many poses moved.
+
+``--sift`` adds the classical SIFT baseline (its map built from DATA's training split)
+to the same round-robin, so the report's latency ratio comes from one run.
+``--option NAME=VALUE`` sets a ``LocalizerOptions`` field for every localizer of the
+run (e.g. ``latency_budget_ms=100``), the memory probes included.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -42,6 +48,7 @@ from splatloc_rt.memory import peak_resident_bytes, resident_bytes
 from splatloc_train.data import open_dataset
 from splatloc_train.workspace import write_json
 
+from .evaluate import localizer_option
 from .metrics import summarize
 
 STAGES = (*LOCALIZER_STAGES, "after_extract", "total")
@@ -167,7 +174,10 @@ def run(
     keypoints: tuple[int, ...] = (256, 512, 1024),
     threads: int = 2,
     against: Path | None = None,
+    option_args: tuple[str, ...] = (),
+    sift: bool = False,
 ) -> dict:
+    options = dict(localizer_option(o) for o in option_args)
     seq = open_dataset(data)[split]
     idx = (
         np.arange(len(seq))
@@ -175,14 +185,15 @@ def run(
         else np.linspace(0, len(seq) - 1, min(frames, len(seq))).astype(int)
     )
     rss0 = resident_bytes()
-    start, base = startup(map_path, LocalizerOptions(threads=threads), seq[int(idx[0])])
+    opts = LocalizerOptions(**{"threads": threads, **options})
+    start, base = startup(map_path, opts, seq[int(idx[0])])
     base.close()
     locs = {
-        k: Localizer.from_file(
-            map_path, LocalizerOptions(threads=threads, max_keypoints=k)
-        )
+        k: Localizer.from_file(map_path, dataclasses.replace(opts, max_keypoints=k))
         for k in keypoints
     }
+    sift_loc = _sift_localizer(data) if sift else None
+    sift_records = []
     other = Against(against, map_path, data, split, threads) if against else None
     for _ in range(warmup):
         for k, loc in locs.items():
@@ -211,12 +222,20 @@ def run(
                     f, k, gt, r["success"], np.array(r["cam_from_world"]),
                     r["num_inliers"], r["timings_ms"],
                 )  # fmt: skip
+        if sift_loc is not None:
+            res = sift_loc.localize(f.rgb, f.camera)
+            sift_records.append(
+                record(
+                    f, 0, gt, res.success, res.cam_from_world, res.num_inliers,
+                    res.timings_ms,
+                )
+            )  # fmt: skip
     if other:
         other.close()
     mem = {name: loc.memory_report() for name, loc in locs.items()}
     for loc in locs.values():
         loc.close()
-    arena = memory_sweep(map_path, data, split, min(len(idx), 10))
+    arena = memory_sweep(map_path, data, split, min(len(idx), 10), option_args)
     assert "torch" not in sys.modules, "the runtime benchmark must not load torch"
     summary: dict = {
         "map": str(map_path),
@@ -229,11 +248,14 @@ def run(
         "rss_before_mb": rss0 / 2**20,
         "memory_report": mem[max(keypoints)],
         "memory_arena": arena,
+        "options": list(option_args),
         "settings": {},
     }
     for k in keypoints:
         rs = [r for r in records if r["max_keypoints"] == k]
         summary["settings"][str(k)] = setting_summary(rs)
+        if sift_records:
+            summary["sift"] = setting_summary(sift_records)
         if against:
             summary.setdefault("against", {"checkout": checkout_name(against)})
             summary["against"][str(k)] = {
@@ -246,6 +268,14 @@ def run(
     (out / "report.md").write_text(report_markdown(summary))
     plot_latency_accuracy(summary, out / "latency_accuracy.png")
     return summary
+
+
+def _sift_localizer(data: Path):
+    """The classical SIFT baseline with its map built from ``data``'s training
+    split (the same construction as its evaluation)."""
+    from .baselines.classical_sift import SiftLocalizer, SiftMap
+
+    return SiftLocalizer(SiftMap.build(open_dataset(data).train, progress=False))
 
 
 def checkout_name(root: Path) -> str:
@@ -291,20 +321,31 @@ def poses_moved(rs: list[dict]) -> dict:
     }
 
 
-def probe_memory(map_path: Path, data: Path, split: str, frames: int, arena: bool):
+MMAP_THRESHOLD = 1 << 20
+"""The memory sweep's third process runs with glibc's ``MALLOC_MMAP_THRESHOLD_`` at
+1 MiB: blocks that large are mmapped and go back to the system when freed. By
+default glibc raises the threshold as big blocks are freed, then serves them from
+its heap, which keeps every frame's largest temporaries (similarity matrices,
+onnxruntime's activations with the arena off) resident."""
+
+
+def probe_memory(
+    map_path: Path, data: Path, split: str, frames: int, arena: bool, options=None
+):
     """One localizer in this (fresh) process: steady resident and peak memory and
     median latency, with onnxruntime's memory arena on or off."""
     seq = open_dataset(data)[split]
     idx = np.linspace(0, len(seq) - 1, min(frames, len(seq))).astype(int)
     imgs = [seq[int(i)] for i in idx]
     base = resident_bytes()
-    opts = LocalizerOptions(memory_arena=arena)
+    opts = LocalizerOptions(**{**(options or {}), "memory_arena": arena})
     with Localizer.from_file(map_path, opts) as loc:
         loc.localize(imgs[0].rgb, imgs[0].camera)
         ms = [loc.localize(f.rgb, f.camera).timings_ms["total"] for f in imgs]
         steady = resident_bytes()
     return {
         "memory_arena": arena,
+        "mmap_threshold": os.environ.get("MALLOC_MMAP_THRESHOLD_"),
         "baseline_mb": base / 2**20,
         "steady_mb": steady / 2**20,
         "peak_mb": peak_resident_bytes() / 2**20,
@@ -312,12 +353,16 @@ def probe_memory(map_path: Path, data: Path, split: str, frames: int, arena: boo
     }
 
 
-def memory_sweep(map_path: Path, data: Path, split: str, frames: int) -> list[dict]:
-    """:func:`probe_memory` with the arena on and off, each in its own process."""
-    import subprocess
-
+def memory_sweep(
+    map_path: Path, data: Path, split: str, frames: int, option_args=()
+) -> list[dict]:
+    """:func:`probe_memory` with the arena on, off, and off with glibc's mmap
+    threshold at :data:`MMAP_THRESHOLD`, each in its own process."""
     out = []
-    for arena in (True, False):
+    for arena, mmap in ((True, None), (False, None), (False, MMAP_THRESHOLD)):
+        env = {k: v for k, v in os.environ.items() if k != "MALLOC_MMAP_THRESHOLD_"}
+        if mmap is not None:
+            env["MALLOC_MMAP_THRESHOLD_"] = str(mmap)
         cmd = [
             sys.executable,
             "-m",
@@ -330,8 +375,9 @@ def memory_sweep(map_path: Path, data: Path, split: str, frames: int) -> list[di
             str(frames),
             "--probe-arena",
             str(int(arena)),
+            *(x for o in option_args for x in ("--option", o)),
         ]
-        res = subprocess.run(cmd, check=True, capture_output=True, text=True)
+        res = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
         out.append(json.loads(res.stdout.strip().splitlines()[-1]))
     return out
 
@@ -347,7 +393,8 @@ def report_markdown(s: dict) -> str:
         "",
         f"Start-up: map open + validation {st['map_open_ms']:.1f} ms, localizer "
         f"creation {st['localizer_create_ms']:.0f} ms, first frame "
-        f"{st['first_frame_ms']:.0f} ms.",
+        f"{st['first_frame_ms']:.0f} ms."
+        + (f" Options: `{' '.join(s['options'])}`." if s.get("options") else ""),
         "",
         "| max keypoints | stage | median ms | p90 ms | p99 ms |",
         "|---|---|---|---|---|",
@@ -358,28 +405,52 @@ def report_markdown(s: dict) -> str:
                 f"| {k} | {stage} | {p['median']:.1f} | {p['p90']:.1f} "
                 f"| {p['p99']:.1f} |"
             )
+    if "sift" in s:
+        for stage, p in s["sift"]["latency_ms"].items():
+            lines.append(
+                f"| SIFT | {stage} | {p['median']:.1f} | {p['p90']:.1f} "
+                f"| {p['p99']:.1f} |"
+            )
     lines += [
         "",
-        "| max keypoints | median cm | median deg | 1cm/1deg | 5cm/5deg | localized |",
-        "|---|---|---|---|---|---|",
+        "| max keypoints | median cm | median deg | 1cm/1deg | 5cm/5deg | localized "
+        "| wrong accepted |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for k, v in s["settings"].items():
-        a = v["accuracy"]
+    accuracy = {k: v["accuracy"] for k, v in s["settings"].items()}
+    if "sift" in s:
+        accuracy["SIFT"] = s["sift"]["accuracy"]
+    for k, a in accuracy.items():
         lines.append(
             f"| {k} | {a['median_t_cm']:.2f} | {a['median_r_deg']:.3f} | "
             f"{100 * a['recall_1cm_1deg']:.1f}% | {100 * a['recall_5cm_5deg']:.1f}% | "
-            f"{100 * a['localized']:.1f}% |"
+            f"{100 * a['localized']:.1f}% | {a['wrong_accepted']} |"
         )
+    if "sift" in s:
+        sift = s["sift"]["latency_ms"]["total"]
+        lines += ["", "End to end against the SIFT baseline, same run (ms):", ""]
+        lines += ["| max keypoints | ours median / p99 | SIFT median / p99 | ratio |"]
+        lines += ["|---|---|---|---|"]
+        for k, v in s["settings"].items():
+            t = v["latency_ms"]["total"]
+            lines.append(
+                f"| {k} | {t['median']:.0f} / {t['p99']:.0f} | {sift['median']:.0f} "
+                f"/ {sift['p99']:.0f} | {t['median'] / sift['median']:.2f}x |"
+            )
     lines += [
         "",
-        "One localizer per process (fresh), onnxruntime memory arena on and off:",
+        "One localizer per process (fresh): onnxruntime's memory arena on and off, "
+        f"and off with glibc's `MALLOC_MMAP_THRESHOLD_={MMAP_THRESHOLD}` (freed "
+        "blocks of 1 MiB or more go back to the system):",
         "",
-        "| memory arena | steady resident MB | peak MB | median ms |",
-        "|---|---|---|---|",
+        "| memory arena | glibc mmap threshold | steady resident MB | peak MB | "
+        "median ms |",
+        "|---|---|---|---|---|",
     ]
     for m in s["memory_arena"]:
         lines.append(
-            f"| {'on' if m['memory_arena'] else 'off'} | {m['steady_mb']:.0f} | "
+            f"| {'on' if m['memory_arena'] else 'off'} | "
+            f"{m.get('mmap_threshold') or 'default'} | {m['steady_mb']:.0f} | "
             f"{m['peak_mb']:.0f} | {m['median_ms']:.0f} |"
         )
     if "against" in s:
@@ -515,6 +586,21 @@ def main(argv: list[str] | None = None) -> int:
         "runtime localizes the same frames side by side, in a child process",
     )
     p.add_argument(
+        "--option",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a LocalizerOptions field for every localizer of the run, as in "
+        "splatloc-eval (e.g. latency_budget_ms=100; repeatable)",
+    )
+    p.add_argument(
+        "--sift",
+        action="store_true",
+        help="also localize every frame with the classical SIFT baseline (its map "
+        "built from DATA's training split) in the same round-robin, and report our "
+        "latency over its",
+    )
+    p.add_argument(
         "--probe-arena", type=int, choices=[0, 1], default=None, help=argparse.SUPPRESS
     )  # internal: one memory probe, JSON out
     p.add_argument(
@@ -525,12 +611,16 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(a)
     if a.serve:
         return serve(a.map, a.data, a.split, a.threads)
+    try:
+        options = dict(localizer_option(o) for o in a.option)
+        LocalizerOptions(**options)
+    except (argparse.ArgumentTypeError, ValueError) as e:
+        return fail("splatloc-bench", str(e))
     if a.probe_arena is not None:  # before any check: the probe measures memory
-        print(
-            json.dumps(
-                probe_memory(a.map, a.data, a.split, a.frames, bool(a.probe_arena))
-            )
+        probe = probe_memory(
+            a.map, a.data, a.split, a.frames, bool(a.probe_arena), options
         )
+        print(json.dumps(probe))
         return 0
     bad = check_map_path(a.map)
     if bad:
@@ -559,6 +649,8 @@ def main(argv: list[str] | None = None) -> int:
         keypoints=tuple(a.keypoints),
         threads=a.threads,
         against=a.against,
+        option_args=tuple(a.option),
+        sift=a.sift,
     )
     top = s["settings"][str(max(a.keypoints))]["latency_ms"]
     print(
