@@ -4,6 +4,7 @@ rejects what it cannot localize, explains bad input, and never loads torch."""
 import subprocess
 import sys
 import textwrap
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -150,13 +151,28 @@ def test_memory_report_components(loc):
     # extractor_session is measured in a fresh process: test_runtime_never_loads_torch
 
 
-def test_budget_degrades_and_says_so(e2e_map, e2e_scene):
+def test_budget_degrades_and_says_so(e2e_map, e2e_scene, caplog):
     f = e2e_scene.train[10]
-    opts = LocalizerOptions(latency_budget_ms=0.001)
+    opts = LocalizerOptions(latency_budget_ms=100)
     with Localizer.from_file(e2e_map, opts) as loc:
-        results = [loc.localize(f.rgb, f.camera) for _ in range(3)]
-    assert results[-1].degraded and "degraded" in results[-1].reason
-    assert results[-1].num_keypoints < results[0].num_keypoints
+        first = loc.localize(f.rgb, f.camera)
+        # the later stages took most of an exceeded budget: cut them
+        loc._finish(replace(first, timings_ms={"extract": 20.0, "total": 150.0}))
+        cut = loc.localize(f.rgb, f.camera)
+        assert cut.degraded and "degraded" in cut.reason
+        assert cut.num_keypoints < first.num_keypoints
+        # extraction alone over budget: no cut can reach it, say so once
+        scale = loc._scale
+        with caplog.at_level("WARNING", logger="splatloc_rt"):
+            for _ in range(2):
+                slow = replace(first, timings_ms={"extract": 150.0, "total": 200.0})
+                loc._finish(slow)
+        assert loc._scale == scale
+        warned = [r for r in caplog.records if "out of reach" in r.getMessage()]
+        assert len(warned) == 1 and "--extractor xfeat" in warned[0].getMessage()
+        # a frame well under budget lets the scale grow back
+        loc._finish(replace(first, timings_ms={"extract": 20.0, "total": 30.0}))
+        assert loc._scale > scale
 
 
 @pytest.mark.parametrize(

@@ -15,10 +15,12 @@ contract at run time, ``RuntimeError`` after ``close()``.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
@@ -137,11 +139,12 @@ class LocalizerOptions:
     """Keep onnxruntime's memory arena between frames (faster; False frees the
     extractor's activations after each frame, ~4x less resident memory)."""
     latency_budget_ms: float | None = None
-    """Per-frame latency target in ms; when a frame exceeds it, the next frames use
-    fewer keypoints and candidates (and say so in the result). None: no budget — the
-    map's suggested budget (``map_budgets``) is then not enforced, because on a CPU
-    without an accelerator extraction alone exceeds it and cutting the matching
-    stages would only cost accuracy."""
+    """Per-frame latency target in ms. A warp (``query_warps``) starts only when the
+    frame's time so far plus one attempt (the median of recent first attempts) fits
+    in it; and when a frame exceeds it, the next frames use fewer keypoints and
+    candidates (and say so in the result) — unless extraction alone exceeds it,
+    which no cut of the later stages can mend (a warning says so, once). None: no
+    budget; the map's suggested budget (``map_budgets``) is not enforced."""
     memory_budget_mb: float | None = None
     """Resident-memory target; :meth:`Localizer.memory_report` compares against it."""
     video_max_gap_ms: float = 500.0
@@ -286,6 +289,10 @@ frame does not halve the next one's matches. Not measured (6190b37)."""
 _RECOVER_BELOW = 0.7
 """A frame this far under budget lets the scale grow back; the gap to 1 keeps the
 scale from oscillating around the budget. Not measured (6190b37)."""
+_ATTEMPT_WINDOW = 8
+"""Recent first attempts whose median time predicts what one more (a warp) costs."""
+
+log = logging.getLogger("splatloc_rt")
 
 
 def _warp_name(warp: tuple[float, float]) -> str:
@@ -436,6 +443,8 @@ class Localizer:
         # fp32 once, not per query (rank converts fp16 storage each call)
         self._global = np.asarray(map_file.keyframes.global_descriptors, np.float32)
         self._scale = 1.0  # budget scale on keypoints and candidates
+        self._attempt_ms: deque[float] = deque(maxlen=_ATTEMPT_WINDOW)
+        self._warned_unreachable = False
         self._prior: tuple[np.ndarray, float] | None = None
         self._last_ts: float | None = None
         self._closed = False
@@ -583,6 +592,7 @@ class Localizer:
         timer = _Timer()
         image, cam = self._prepare(image, camera)
         res = self._attempt(image, cam, prior, timer, 0.0)
+        self._attempt_ms.append(timer.total()["total"])
         if not res.success and prior is None and not _flat(image):
             res = self._warped(image, cam, timer, res)
         return self._finish(replace(res, timings_ms=timer.total()))
@@ -596,10 +606,16 @@ class Localizer:
         turned make such twins (room viewpoint split: a -90deg turn gave 213
         inliers 36 cm off, -45deg 352 on the right pose); that frame is rejected."""
         budget = self.options.latency_budget_ms
+        one_more = float(np.median(self._attempt_ms))
         tried: list[str] = []
         accepted: list[LocalizeResult] = []
+        stopped = ""
         for angle, scale in self.options.query_warps:
-            if budget is not None and timer.total()["total"] >= budget:
+            if budget is not None and timer.total()["total"] + one_more > budget:
+                stopped = (
+                    f"; latency budget {budget:g} ms: no room for "
+                    f"{'more warps' if tried else 'a warp'} (~{one_more:.0f} ms each)"
+                )
                 break
             tried.append(_warp_name((angle, scale)))
             res = self._attempt(image, cam, None, timer, angle, scale)
@@ -608,11 +624,11 @@ class Localizer:
             if res.success:
                 accepted.append(res)
         if not accepted:  # report the first attempt, say what else ran
-            if not tried:
+            if not (tried or stopped):
                 return first
-            return replace(
-                first, reason=f"{first.reason} (also rejected after {', '.join(tried)})"
-            )
+            also = f"also rejected after {', '.join(tried)}" if tried else ""
+            note = f"{also}{stopped}".lstrip("; ")
+            return replace(first, reason=f"{first.reason} ({note})")
         accepted.sort(key=lambda r: -r.num_inliers)
         best = accepted[0]
         for other in accepted[1:]:
@@ -820,13 +836,26 @@ class Localizer:
     def _finish(self, res: LocalizeResult) -> LocalizeResult:
         """Adapt the budget scale to this frame's latency. Only the stages after
         extraction scale with keypoints and candidates, so the scale drops only when
-        they take a real share (> 1/4) of an exceeded budget."""
+        they take a real share (> 1/4) of an exceeded budget, and never when
+        extraction alone exceeds it (cutting matching could not reach it)."""
         budget = self.options.latency_budget_ms
         if budget is None:
             return res
         total = res.timings_ms.get("total", 0.0)
-        tunable = total - res.timings_ms.get("extract", 0.0)
-        if total > budget and tunable > _TUNABLE_SHARE * budget:
+        extract = res.timings_ms.get("extract", 0.0)
+        tunable = total - extract
+        if extract >= budget:
+            if not self._warned_unreachable:
+                self._warned_unreachable = True
+                log.warning(
+                    "latency_budget_ms=%g is out of reach: extraction alone took "
+                    "%.0f ms (a lighter extractor, e.g. a map trained with "
+                    "--extractor xfeat, is the way under it); keypoints and "
+                    "candidates are not cut",
+                    budget,
+                    extract,
+                )
+        elif total > budget and tunable > _TUNABLE_SHARE * budget:
             self._scale = max(_MIN_SCALE, self._scale * _SCALE_STEP)
         elif total < _RECOVER_BELOW * budget and self._scale < 1.0:
             self._scale = min(1.0, self._scale / _SCALE_STEP)
