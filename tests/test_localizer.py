@@ -62,7 +62,8 @@ def test_guided_rematching_only_refines_an_acceptable_pose(e2e_map, e2e_scene):
     with Localizer.from_file(e2e_map) as loc:
         res = loc.localize(f.rgb, f.camera)
     assert res.success and "guided" in res.timings_ms
-    assert list(res.timings_ms) == [*STAGES, "total"]  # what evaluators report
+    # what evaluators report; "track" runs in video mode only
+    assert list(res.timings_ms) == [*STAGES[:-1], "total"] and STAGES[-1] == "track"
     opts = LocalizerOptions(min_inliers=res.num_inliers + 10_000)
     with Localizer.from_file(e2e_map, opts) as loc:
         plain = loc.localize(f.rgb, f.camera)

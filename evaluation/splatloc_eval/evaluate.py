@@ -80,6 +80,7 @@ def evaluate_sequence(
             "reprojection_error_px": res.reprojection_error_px,
             "retrieved": list(res.retrieved),
             "used_prior": res.used_prior,
+            "tracked": bool(getattr(res, "tracked", False)),
             "degraded": res.degraded,
             "query_warp": list(res.query_warp),
             "timings_ms": res.timings_ms,

@@ -41,6 +41,9 @@ from .match import MUTUAL, RATIO, match_descriptors, match_guided
 from .memory import resident_bytes
 from .pnp import PnPOptions, PnPResult, estimate_pose
 from .retrieval import rank, vlad
+from .track import Tracks, follow
+from .track import gray as to_gray
+from .track import start as start_tracks
 from .warp import extract_warped
 
 RATIO_TEST = {"xfeat": 0.9}
@@ -151,6 +154,17 @@ class LocalizerOptions:
     """In video mode, a prior pose older than this is not used."""
     video_margin_px: float = 48.0
     """In video mode, landmarks projecting this far outside the image are kept."""
+    video_tracking: bool = True
+    """In video mode, follow the last pose's inlier landmarks into the next frame by
+    optical flow (:mod:`splatloc_rt.track`) and solve PnP on them, with no
+    extraction; a full localization (culled by the prior) runs instead when fewer
+    than ``video_min_tracks`` survive, when the tracked pose fails the checks, or
+    after ``video_refresh_frames`` tracked frames. README, "Video"."""
+    video_min_tracks: int = 50
+    """Fewest surviving tracks to solve a frame from them."""
+    video_refresh_frames: int = 15
+    """Tracked frames (0.5 s at 30 fps) before a full localization renews the
+    tracks: new landmarks come into view, and slipped tracks are replaced."""
     descriptors: str = "auto"
     """Landmark descriptors from the map's baked table ("baked"), its ONNX decoder
     ("decoder"), or baked when present ("auto")."""
@@ -162,7 +176,13 @@ class LocalizerOptions:
             v = getattr(self, name)
             if v is not None and (int(v) != v or v < 1):
                 raise ValueError(f"LocalizerOptions.{name} must be >= 1 or None")
-        for name in ("min_inliers", "ransac_iterations", "threads"):
+        for name in (
+            "min_inliers",
+            "ransac_iterations",
+            "threads",
+            "video_min_tracks",
+            "video_refresh_frames",
+        ):
             if getattr(self, name) < 1:
                 raise ValueError(f"LocalizerOptions.{name} must be >= 1")
         if not 0 <= self.min_inlier_ratio <= 1:
@@ -246,6 +266,10 @@ class LocalizeResult:
     hypothesis_from_world: np.ndarray | None = field(default=None, repr=False)
     """The pose PnP found, also when it was rejected (None: no pose). For
     evaluation curves only: a rejected hypothesis must not anchor content."""
+    tracked: bool = False
+    """True when the pose came from following the previous frame's landmarks by
+    optical flow (video mode, ``LocalizerOptions.video_tracking``), with no
+    extraction; ``confidence`` is then that of the localization they came from."""
 
     @property
     def quat_wxyz(self) -> np.ndarray:
@@ -306,6 +330,11 @@ def _flat(image: np.ndarray) -> bool:
     return float(image[::8, ::8].std()) < 1.0
 
 
+def _added(a: dict[str, float], b: dict[str, float]) -> dict[str, float]:
+    """Stage timings of two tries of one frame, added up."""
+    return {k: a.get(k, 0.0) + b.get(k, 0.0) for k in {*a, *b}}
+
+
 def _failed(reason: str, facts: dict, **measured) -> LocalizeResult:
     """A rejected try: what the stages before the failing one counted, and why."""
     return LocalizeResult(False, np.eye(4), reason=reason, **facts, **measured)
@@ -350,8 +379,10 @@ STAGES: tuple[str, ...] = (
     "pnp",
     "guided",
     "accept",
+    "track",
 )
-"""The stages ``LocalizeResult.timings_ms`` times, in pipeline order (plus "total")."""
+"""The stages ``LocalizeResult.timings_ms`` times, in pipeline order (plus "total");
+"track" runs instead of the rest on frames video mode tracks."""
 
 
 class _Timer:
@@ -446,6 +477,8 @@ class Localizer:
         self._attempt_ms: deque[float] = deque(maxlen=_ATTEMPT_WINDOW)
         self._warned_unreachable = False
         self._prior: tuple[np.ndarray, float] | None = None
+        self._tracks: Tracks | None = None
+        self._track_pnp = replace(self._pnp, local_optimization=False)
         self._last_ts: float | None = None
         self._closed = False
         self._kf_distance: np.ndarray | None = None
@@ -519,21 +552,71 @@ class Localizer:
             and ts - self._prior[1] <= self.options.video_max_gap_ms
         ):
             prior = self._prior[0]
-        res = self._run(image, camera, prior=prior)
-        if prior is not None and not res.success:
-            first = res
-            res = self._run(image, camera, prior=None)
-            res = replace(
-                res,
-                timings_ms={
-                    k: res.timings_ms.get(k, 0) + first.timings_ms.get(k, 0)
-                    for k in {*res.timings_ms, *first.timings_ms}
-                },
-                reason=res.reason or f"prior failed ({first.reason}), retrieval used",
-            )
+        image, camera = self._prepare(image, camera)
+        spent: dict[str, float] = {}  # stages of tries that did not give the pose
+        res = None
+        if prior is not None and self._tracks is not None:
+            res = self._tracked(image, camera)
+            if not res.success:
+                spent, res = res.timings_ms, None
+        if res is None:
+            self._tracks = None
+            res = self._run(image, camera, prior=prior)
+            if prior is not None and not res.success:
+                first = res
+                res = self._run(image, camera, prior=None)
+                spent = _added(spent, first.timings_ms)
+                why = f"prior failed ({first.reason}), retrieval used"
+                res = replace(res, reason=res.reason or why)
+            if res.success and self.options.video_tracking:
+                self._tracks = start_tracks(image, res.inliers, res.confidence)
+        if spent:
+            res = replace(res, timings_ms=_added(res.timings_ms, spent))
         if res.success:
             self._prior = (res.cam_from_world, ts)
         return res
+
+    def _tracked(self, image: np.ndarray, cam: Camera) -> LocalizeResult:
+        """The pose from the tracks followed into ``image`` (:mod:`.track`), or a
+        failure saying why a full localization must run: too few tracks left, PnP
+        counting too few of them as inliers, or the tracks due for renewal."""
+        o, t, timer = self.options, self._tracks, _Timer()
+        if t.age >= o.video_refresh_frames:
+            return _failed("tracks due for renewal", {}, timings_ms=timer.total())
+        with timer.stage("track"):
+            g = to_gray(image)
+            pts, ids = follow(t, g)
+        n = len(pts)
+        if n < o.video_min_tracks:
+            return _failed(f"{n} tracks left", {}, timings_ms=timer.total())
+        with timer.stage("pnp"):
+            pnp = estimate_pose(pts, self._xyz[ids], cam, self._track_pnp)
+        # most tracks must agree: a tracked frame skips the acceptance model
+        need = max(o.min_inliers, n // 2)
+        if (
+            not pnp.success
+            or pnp.num_inliers < need
+            or pnp.reprojection_error_px > o.max_reprojection_error_px
+        ):
+            reason = f"{pnp.num_inliers} of {n} tracks fit a pose"
+            return _failed(reason, {}, timings_ms=timer.total())
+        keep = pnp.inlier_mask
+        self._tracks = Tracks(g, pts[keep], ids[keep], t.age + 1, t.confidence)
+        return LocalizeResult(
+            True,
+            pnp.cam_from_world,
+            num_keypoints=n,
+            num_candidates=len(t.points),
+            num_matches=n,
+            num_inliers=pnp.num_inliers,
+            reprojection_error_px=pnp.reprojection_error_px,
+            used_prior=True,
+            timings_ms=timer.total(),
+            inliers=np.c_[pts, ids, keep].astype(np.float32),
+            confidence=t.confidence,
+            hypothesis_from_world=pnp.cam_from_world,
+            tracked=True,
+        )
 
     def memory_report(self) -> dict[str, int]:
         """Resident bytes per component: map sections, ONNX sessions, caches, and the
