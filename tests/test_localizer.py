@@ -131,7 +131,7 @@ def test_decoder_maps_match_with_the_decoded_descriptors(e2e_map, e2e_scene):
     with Localizer.from_file(e2e_map, opts) as dec:
         res = dec.localize(f.rgb, f.camera)
         img, cam = dec._prepare(f.rgb, f.camera)
-        n_kp, n_cand, _ = dec._budget()
+        n_kp, n_cand = dec.options.max_keypoints, dec.options.max_candidates
         feats = dec._extractor(img)
         kp, desc = feats.keypoints[:n_kp], feats.descriptors[:n_kp]
         _, ids = dec._candidates(desc, cam, None, n_cand, _Timer())
@@ -154,26 +154,31 @@ def test_memory_report_components(loc):
 
 def test_budget_degrades_and_says_so(e2e_map, e2e_scene, caplog):
     f = e2e_scene.train[10]
-    opts = LocalizerOptions(latency_budget_ms=100)
+    opts = LocalizerOptions(latency_budget_ms=10_000)  # real frames stay under
     with Localizer.from_file(e2e_map, opts) as loc:
         first = loc.localize(f.rgb, f.camera)
-        # the later stages took most of an exceeded budget: cut them
-        loc._finish(replace(first, timings_ms={"extract": 20.0, "total": 150.0}))
-        cut = loc.localize(f.rgb, f.camera)
-        assert cut.degraded and "degraded" in cut.reason
-        assert cut.num_keypoints < first.num_keypoints
-        # extraction alone over budget: no cut can reach it, say so once
-        scale = loc._scale
+        assert not first.degraded and loc._pose_pnp.local_optimization
+        # the later stages took most of an exceeded budget: PnP goes lean, with
+        # every keypoint and candidate kept
+        loc._finish(replace(first, timings_ms={"extract": 200.0, "total": 15_000.0}))
+        assert not loc._pose_pnp.local_optimization
+        lean = loc.localize(f.rgb, f.camera)
+        assert lean.degraded and "lean PnP for the latency budget" in lean.reason
+        assert lean.num_keypoints == first.num_keypoints
+        assert lean.num_candidates == first.num_candidates
+        # well under budget (that frame itself was): the full PnP comes back
+        assert loc._pose_pnp.local_optimization
+        assert not loc.localize(f.rgb, f.camera).degraded
+        # extraction alone over budget: nothing later can reach it, say so once
         with caplog.at_level("WARNING", logger="splatloc_rt"):
             for _ in range(2):
-                slow = replace(first, timings_ms={"extract": 150.0, "total": 200.0})
+                slow = replace(
+                    first, timings_ms={"extract": 15_000.0, "total": 16_000.0}
+                )
                 loc._finish(slow)
-        assert loc._scale == scale
+        assert not loc._lean
         warned = [r for r in caplog.records if "out of reach" in r.getMessage()]
         assert len(warned) == 1 and "--extractor xfeat" in warned[0].getMessage()
-        # a frame well under budget lets the scale grow back
-        loc._finish(replace(first, timings_ms={"extract": 20.0, "total": 30.0}))
-        assert loc._scale > scale
 
 
 @pytest.mark.parametrize(

@@ -144,10 +144,12 @@ class LocalizerOptions:
     latency_budget_ms: float | None = None
     """Per-frame latency target in ms. A warp (``query_warps``) starts only when the
     frame's time so far plus one attempt (the median of recent first attempts) fits
-    in it; and when a frame exceeds it, the next frames use fewer keypoints and
-    candidates (and say so in the result) — unless extraction alone exceeds it,
-    which no cut of the later stages can mend (a warning says so, once). None: no
-    budget; the map's suggested budget (``map_budgets``) is not enforced."""
+    in it; and after a frame over it, the next frames run PnP without USAC's local
+    optimisation (half its time; ``degraded``) until one is well under it — unless
+    extraction alone exceeds it, which nothing later can mend (a warning says so,
+    once). XFeat room map, 100 ms: median 84 ms, recall 98.7 % as without a
+    budget (README, "Decisions"). None: no budget; the map's suggested budget
+    (``map_budgets``) is not enforced."""
     memory_budget_mb: float | None = None
     """Resident-memory target; :meth:`Localizer.memory_report` compares against it."""
     video_max_gap_ms: float = 500.0
@@ -248,7 +250,8 @@ class LocalizeResult:
     reason: str = ""
     """Why the query failed, or why it ran degraded; empty otherwise."""
     degraded: bool = False
-    """True when budgets cut keypoints/candidates for this frame."""
+    """True when the latency budget made this frame's PnP lean (no USAC local
+    optimisation; ``reason`` says so)."""
     inliers: np.ndarray | None = field(default=None, repr=False)
     """(num_matches, 4) float32 rows (u, v, landmark id, inlier) for drawing."""
     query_warp: tuple[float, float] = (0.0, 1.0)
@@ -298,21 +301,13 @@ keyframe distance: at least 1.5x closer for s = 0.5, where the unwarped query's
 own half-resolution level stops reaching."""
 
 
-_FLOOR_KEYPOINTS, _FLOOR_CANDIDATES = 64, 256
-"""The latency budget never cuts a frame below this many keypoints and candidate
-landmarks: fewer could not give ``min_inliers`` (30) matches on most frames. Set
-when the budget was written (6190b37), not measured since."""
 _TUNABLE_SHARE = 0.25
-"""The budget scale drops only when the stages after extraction (the ones it
-scales) took more than this share of an exceeded budget: otherwise extraction
-alone is over budget and cutting matching would cost accuracy for nothing."""
-_SCALE_STEP, _MIN_SCALE = 0.8, 0.25
-"""Each frame over budget multiplies the scale by 0.8 (down to 0.25); each frame
-under ``_RECOVER_BELOW`` of it divides by 0.8 (up to 1): small steps, so one slow
-frame does not halve the next one's matches. Not measured (6190b37)."""
+"""PnP goes lean only when the stages after extraction took more than this share
+of an exceeded budget: otherwise extraction alone is over it, and a leaner PnP
+would cost accuracy for nothing."""
 _RECOVER_BELOW = 0.7
-"""A frame this far under budget lets the scale grow back; the gap to 1 keeps the
-scale from oscillating around the budget. Not measured (6190b37)."""
+"""A frame this far under budget brings the full PnP back; the gap to 1 keeps the
+choice from flipping at every frame around the budget."""
 _ATTEMPT_WINDOW = 8
 """Recent first attempts whose median time predicts what one more (a warp) costs."""
 
@@ -359,7 +354,7 @@ def _judged(
     }
     if verdict.reason:
         return _failed(verdict.reason, facts, **measured)
-    degraded = "degraded: budgets cut keypoints/candidates" if facts["degraded"] else ""
+    degraded = "degraded: lean PnP for the latency budget" if facts["degraded"] else ""
     return LocalizeResult(
         True,
         pnp.cam_from_world,
@@ -473,12 +468,14 @@ class Localizer:
         self._codebook = np.asarray(map_file.retrieval.codebook, np.float32)
         # fp32 once, not per query (rank converts fp16 storage each call)
         self._global = np.asarray(map_file.keyframes.global_descriptors, np.float32)
-        self._scale = 1.0  # budget scale on keypoints and candidates
         self._attempt_ms: deque[float] = deque(maxlen=_ATTEMPT_WINDOW)
         self._warned_unreachable = False
         self._prior: tuple[np.ndarray, float] | None = None
         self._tracks: Tracks | None = None
-        self._track_pnp = replace(self._pnp, local_optimization=False)
+        # PnP without USAC's local optimisation, half its time: for tracked frames,
+        # and frames after one over the latency budget (:meth:`_finish`)
+        self._lean_pnp = replace(self._pnp, local_optimization=False)
+        self._lean = False  # the budget runs PnP lean
         self._last_ts: float | None = None
         self._closed = False
         self._kf_distance: np.ndarray | None = None
@@ -590,7 +587,7 @@ class Localizer:
         if n < o.video_min_tracks:
             return _failed(f"{n} tracks left", {}, timings_ms=timer.total())
         with timer.stage("pnp"):
-            pnp = estimate_pose(pts, self._xyz[ids], cam, self._track_pnp)
+            pnp = estimate_pose(pts, self._xyz[ids], cam, self._lean_pnp)
         # most tracks must agree: a tracked frame skips the acceptance model
         need = max(o.min_inliers, n // 2)
         if (
@@ -660,13 +657,10 @@ class Localizer:
             camera = camera.scaled(w, h)
         return np.ascontiguousarray(image), camera
 
-    def _budget(self) -> tuple[int, int, bool]:
-        """(keypoints, candidates, degraded) for the next try, scaled by the
-        latency budget (:meth:`_finish`), never below the floors."""
-        o = self.options
-        k = max(_FLOOR_KEYPOINTS, int(o.max_keypoints * self._scale))
-        c = max(_FLOOR_CANDIDATES, int(o.max_candidates * self._scale))
-        return k, c, self._scale < 1.0
+    @property
+    def _pose_pnp(self) -> PnPOptions:
+        """PnP settings of the first and the guided pose under the budget."""
+        return self._lean_pnp if self._lean else self._pnp
 
     def _run(
         self, image: np.ndarray, camera: Camera, prior: np.ndarray | None
@@ -771,14 +765,14 @@ class Localizer:
         """One try on the query warped by (``angle_deg``, ``scale``) (:mod:`.warp`;
         (0, 1): as given); stage timings add up in ``timer`` over the tries. Each
         stage that leaves too little for the next ends the try with its reason."""
-        n_kp, n_cand, degraded = self._budget()
-        kp, desc = self._extract(image, angle_deg, scale, n_kp, timer)
-        facts = {"num_keypoints": len(kp), "degraded": degraded}
+        o = self.options
+        kp, desc = self._extract(image, angle_deg, scale, o.max_keypoints, timer)
+        facts = {"num_keypoints": len(kp), "degraded": self._lean}
         if len(kp) < 4:
             return _failed(
                 "too few keypoints: the image is textureless or blank", facts
             )
-        retrieved, ids = self._candidates(desc, cam, prior, n_cand, timer)
+        retrieved, ids = self._candidates(desc, cam, prior, o.max_candidates, timer)
         facts.update(retrieved=retrieved, used_prior=prior is not None)
         if len(ids) < 4:
             return _failed(
@@ -848,7 +842,7 @@ class Localizer:
         the better of the two poses with its matches."""
         o = self.options
         with timer.stage("pnp"):
-            pnp = estimate_pose(kp[qi], self._xyz[ids[li]], cam, self._pnp)
+            pnp = estimate_pose(kp[qi], self._xyz[ids[li]], cam, self._pose_pnp)
         if o.guided_radius_px > 0 and pnp.success and pnp.num_inliers >= o.min_inliers:
             with timer.stage("guided"):
                 pnp, qi, li = self._guided(pnp, qi, li, kp, desc, lm_desc, ids, cam)
@@ -906,21 +900,18 @@ class Localizer:
         gq, gl = gq[order], gl[order]
         if len(gq) < max(4, pnp.num_inliers):
             return pnp, qi, li
-        second = estimate_pose(
-            kp[gq],
-            self._xyz[ids[gl]],
-            cam,
-            self._pnp,
-        )
+        second = estimate_pose(kp[gq], self._xyz[ids[gl]], cam, self._pose_pnp)
         if second.success and second.num_inliers > pnp.num_inliers:
             return second, gq, gl
         return pnp, qi, li
 
     def _finish(self, res: LocalizeResult) -> LocalizeResult:
-        """Adapt the budget scale to this frame's latency. Only the stages after
-        extraction scale with keypoints and candidates, so the scale drops only when
-        they take a real share (> 1/4) of an exceeded budget, and never when
-        extraction alone exceeds it (cutting matching could not reach it)."""
+        """Adapt the next frames' PnP to this frame's latency: lean after a frame
+        over budget whose stages after extraction took a real share (> 1/4) of it,
+        full again after one well under it; never lean when extraction alone
+        exceeds the budget (nothing after it could reach it). Fewer keypoints or
+        candidates are not a cut: on the XFeat room map they cost 19 points of
+        recall for the same budget (README, "Decisions")."""
         budget = self.options.latency_budget_ms
         if budget is None:
             return res
@@ -933,13 +924,12 @@ class Localizer:
                 log.warning(
                     "latency_budget_ms=%g is out of reach: extraction alone took "
                     "%.0f ms (a lighter extractor, e.g. a map trained with "
-                    "--extractor xfeat, is the way under it); keypoints and "
-                    "candidates are not cut",
+                    "--extractor xfeat, is the way under it); PnP stays full",
                     budget,
                     extract,
                 )
         elif total > budget and tunable > _TUNABLE_SHARE * budget:
-            self._scale = max(_MIN_SCALE, self._scale * _SCALE_STEP)
-        elif total < _RECOVER_BELOW * budget and self._scale < 1.0:
-            self._scale = min(1.0, self._scale / _SCALE_STEP)
+            self._lean = True
+        elif total < _RECOVER_BELOW * budget:
+            self._lean = False
         return res
