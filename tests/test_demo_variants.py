@@ -54,3 +54,10 @@ def test_fork_source_shares_exactly_the_stages_whose_configs_agree(tmp_path):
     assert shared["ours, novel views"] == (*upstream, "landmarks", "keyframes")
     assert shared["saliency 1000"] == upstream
     assert shared["ours, t16"] == ()  # another extractor: nothing in common
+
+
+def test_video_rows_name_rows_of_every_run():
+    from splatloc_eval.variants import VIDEO_ROWS
+
+    for source, _ in VIDEO_ROWS.values():
+        assert source in {v.name for v in VARIANTS_QUICK}, source

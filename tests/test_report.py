@@ -27,6 +27,11 @@ def _row(name):
     return row
 
 
+def _mem(arena, mmap, steady, peak):
+    return {"memory_arena": arena, "mmap_threshold": mmap, "steady_mb": steady,
+            "peak_mb": peak}  # fmt: skip
+
+
 def test_index_holds_every_number_and_no_slot(tmp_path):
     (tmp_path / "report").mkdir()
     lat = {k: {"median": 7.5, "p90": 8.5, "p99": 9.5} for k in (*STAGES, "total")}
@@ -38,10 +43,19 @@ def test_index_holds_every_number_and_no_slot(tmp_path):
             "first_frame_ms": 400.7,
         },
         "peak_rss_mb": 612.3,
+        "options": [],
+        "sift": {"latency_ms": {"total": {"median": 120.0, "p99": 140.0}}},
+        "memory_arena": [
+            _mem(True, None, 515.2, 515.4),
+            _mem(False, None, 185.0, 337.0),
+            _mem(False, "1048576", 137.0, 289.0),
+        ],
     }
     meta = {"preset": "room", "seed": 3, "train_frames": 300, "test_frames": 150}
     rows = [_row("ours"), _row("classical SIFT")]
-    write_index(tmp_path, rows, bench, ["0", "75"], meta, [], {}, "## Rejection X")
+    edge = {**bench, "options": ["latency_budget_ms=100"], "memory_arena": []}
+    benches = {"ours": bench, "ours, edge": edge}
+    write_index(tmp_path, rows, benches, ["0", "75"], meta, [], {}, "## Rejection X")
     text = (tmp_path / "report" / "index.md").read_text()
     assert "$" not in text
     assert "`room` preset (seed 3), 300 training frames, 150 held-out" in text
@@ -52,3 +66,7 @@ def test_index_holds_every_number_and_no_slot(tmp_path):
     assert "## Rejection X" in text and "run `splatloc-demo --gaussians`" in text
     assert "![matches 75](matches_75.png)" in text and "![ar 0](ar_0.png)" in text
     assert "Views the mapping never took" not in text  # no viewpoint results given
+    # the budget table: each benchmarked map beside SIFT, memory per process
+    want = "| ours | – | 8 / 8 / 10 | 120 / 140 | 0.06x | 515 / 515 | 185 / 337 |"
+    assert want + " 137 / 289 |" in text
+    assert "| ours, edge | latency_budget_ms=100 | 8 / 8 / 10 | 120 / 140 |" in text

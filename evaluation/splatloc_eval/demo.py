@@ -39,9 +39,11 @@ from .report import (
     table,
 )
 from .variants import (
+    BENCH_ROWS,
     VARIANTS_FULL,
     VARIANTS_GAUSSIANS,
     VARIANTS_QUICK,
+    VIDEO_ROWS,
     VIEWPOINT_ABLATIONS,
     VIEWPOINT_ROWS,
     Variant,
@@ -201,6 +203,16 @@ def run_eval(
     return json.loads((dest / "summary.json").read_text())
 
 
+def run_bench(map_path: Path, data: Path, dest: Path, options=()) -> dict:
+    """``splatloc-bench`` on 30 frames beside the SIFT baseline, in its own process
+    (it asserts that torch stays out of it)."""
+    cmd = [sys.executable, "-m", "splatloc_eval.bench_localize", str(map_path)]
+    cmd += [str(data), "--frames", "30", "--sift", "--out", str(dest)]
+    cmd += [f"--option={o}" for o in options]
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    return json.loads((dest / "summary.json").read_text())
+
+
 def run_sift_eval(
     data: Path, dest: Path, train_data: Path | None = None
 ) -> dict | None:
@@ -308,7 +320,7 @@ def gaussian_summary(out: Path, spaces: dict[str, Path], variants) -> list[dict]
 def write_index(
     out: Path,
     rows: list[dict],
-    bench: dict,
+    benches: dict[str, dict],
     figs: list[str],
     meta: dict,
     gauss: list[dict],
@@ -330,6 +342,7 @@ def write_index(
         ("total ms", "total", ".0f"),
         ("peak RSS MB", "rss", ".0f"),
     ]
+    bench = next(iter(benches.values()))  # the main map's
     st = bench["settings"][max(bench["settings"], key=int)]["latency_ms"]
     lat_rows = [
         {"stage": k, "median": v["median"], "p90": v["p90"], "p99": v["p99"]}
@@ -364,6 +377,7 @@ def write_index(
         localizer_create_ms=f"{su['localizer_create_ms']:.0f}",
         first_frame_ms=f"{su['first_frame_ms']:.0f}",
         peak_rss_mb=f"{bench['peak_rss_mb']:.0f}",
+        budget_table=_budget_table(benches),
         viewpoint_section=_viewpoint_section(viewpoint),
         rejection_section=rejection,
         gaussian_section=_gaussian_section(gauss),
@@ -371,6 +385,48 @@ def write_index(
         ar_figures="\n".join(f"![ar {i}](ar_{i}.png)" for i in figs),
     )
     (out / "report" / "index.md").write_text(text)
+
+
+def _budget_table(benches: dict[str, dict]) -> str:
+    """Each benchmarked map against issue 15's budgets: latency beside SIFT's in
+    the same run, memory of fresh processes."""
+    rows = []
+    for name, b in benches.items():
+        top = b["settings"][max(b["settings"], key=int)]["latency_ms"]["total"]
+        sift = b["sift"]["latency_ms"]["total"] if "sift" in b else None
+        mem = {(m["memory_arena"], bool(m.get("mmap_threshold"))): m
+               for m in b["memory_arena"]}  # fmt: skip
+        rows.append(
+            {
+                "map": name,
+                "options": " ".join(b.get("options", [])) or "–",
+                "ours": f"{top['median']:.0f} / {top['p90']:.0f} / {top['p99']:.0f}",
+                "sift": f"{sift['median']:.0f} / {sift['p99']:.0f}" if sift else None,
+                "ratio": f"{top['median'] / sift['median']:.2f}x" if sift else None,
+                **{
+                    k: f"{m['steady_mb']:.0f} / {m['peak_mb']:.0f}"
+                    for k, m in (
+                        ("on", mem.get((True, False))),
+                        ("off", mem.get((False, False))),
+                        ("glibc", mem.get((False, True))),
+                    )
+                    if m
+                },
+            }
+        )
+    return table(
+        rows,
+        [
+            ("map", "map", ""),
+            ("options", "options", ""),
+            ("ms p50 / p90 / p99", "ours", ""),
+            ("SIFT p50 / p99 (same run)", "sift", ""),
+            ("ours / SIFT", "ratio", ""),
+            ("MB steady / peak, arena on", "on", ""),
+            ("arena off", "off", ""),
+            ("arena off, glibc mmap 1 MiB", "glibc", ""),
+        ],
+    )
 
 
 def _viewpoint_section(results: dict[str, list[dict]]) -> str:
@@ -480,8 +536,18 @@ def main(argv: list[str] | None = None) -> int:
         log(f"evaluating {v.name} ...")
         dest = out / "eval" / _folder(v.name)
         extra = reject_args if v is variants[0] else ()
-        s = run_eval(maps[v.name], data, dest, v.runtime_descriptors, extra=extra)
+        s = run_eval(maps[v.name], data, dest, v.runtime_descriptors, v.options, extra)
         rows.append(_row(v.name, v.description, s, _landmarks(maps[v.name])))
+    for name, (source, description) in VIDEO_ROWS.items():
+        v = next((v for v in variants if v.name == source), None)
+        if v is None:
+            continue
+        log(f"evaluating {name} ...")
+        dest = out / "eval" / _folder(name)
+        s = run_eval(
+            maps[v.name], data, dest, v.runtime_descriptors, v.options, ("--video",)
+        )
+        rows.append(_row(name, description, s, _landmarks(maps[v.name])))
     log("evaluating the classical SIFT baseline ...")
     sift = run_sift_eval(data, out / "eval" / "sift")
     if sift is not None:
@@ -516,21 +582,13 @@ def main(argv: list[str] | None = None) -> int:
         viewpoint["SIFT"] = sift_vp["view_bins"]
         vp_summary["SIFT"] = sift_vp
     plot_view_bins(viewpoint, out / "report" / "viewpoint_bins.png")
-    log("latency / memory benchmark ...")
     main_map = maps[variants[0].name]
-    cmd = [
-        sys.executable,
-        "-m",
-        "splatloc_eval.bench_localize",
-        str(main_map),
-        str(data),
-        "--frames",
-        "30",
-        "--out",
-        str(out / "bench"),
-    ]
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-    bench = json.loads((out / "bench" / "summary.json").read_text())
+    benches = {}
+    for v in variants:
+        if v is variants[0] or v.name in BENCH_ROWS:
+            log(f"latency / memory benchmark of {v.name} beside SIFT ...")
+            name = "bench" if v is variants[0] else f"bench_{_folder(v.name)}"
+            benches[v.name] = run_bench(maps[v.name], data, out / name, v.options)
     (out / "report" / "latency_accuracy.png").write_bytes(
         (out / "bench" / "latency_accuracy.png").read_bytes()
     )
@@ -550,7 +608,7 @@ def main(argv: list[str] | None = None) -> int:
         {f"{variants[0].name}, test split + must-reject queries": main_eval},
         out / "report" / "rejection_curve.png",
     )
-    write_index(out, rows, bench, figs, meta, gauss, viewpoint, rejection)
+    write_index(out, rows, benches, figs, meta, gauss, viewpoint, rejection)
     (out / "report" / "results.json").write_text(json.dumps(rows, indent=2))
     r = rows[0]
     log(

@@ -36,6 +36,9 @@ class Variant:
     """``Sig`` of the saliency: the spawn pixel's score or the learned one."""
     novel_views: bool = False
     """Merge descriptors of virtual views into the landmarks' (stage novel_views)."""
+    options: tuple[str, ...] = ()
+    """``NAME=VALUE`` LocalizerOptions of the row's evaluation (the runtime only:
+    the workspace and the map do not depend on them)."""
 
     @property
     def ws_key(self) -> str:
@@ -80,6 +83,13 @@ VARIANTS_FULL = (
         "ours, t16",
         "as ours with the ALIKED-t16 extractor (64-d), mapped from scratch",
         extractor="aliked-t16",
+    ),
+    Variant(
+        "ours, XFeat edge",
+        "the edge configuration: XFeat extractor (Apache-2.0 weights, mapped from "
+        "scratch), latency budget 100 ms (README, 'Decisions')",
+        extractor="xfeat",
+        options=("latency_budget_ms=100",),
     ),
     Variant(
         "stored descriptors",
@@ -148,11 +158,24 @@ VARIANTS_QUICK = tuple(
     in (
         "SplatLoc-rt (ours)",
         "ours, novel views",
+        "ours, XFeat edge",
         "stored descriptors",
         "saliency 1000",
         "uniform 1000",
     )
 )
+VIDEO_ROWS = {
+    "ours, video": (
+        "SplatLoc-rt (ours)",
+        "the main map on the test path as a 30 fps stream (localize_for_video: "
+        "landmarks tracked between frames, README 'Video')",
+    ),
+    "ours, XFeat edge, video": ("ours, XFeat edge", "the XFeat edge map the same way"),
+}
+"""Rows evaluated again with ``splatloc-eval --video``: name -> (the row whose map
+and options they use, description)."""
+BENCH_ROWS = ("ours, XFeat edge",)
+"""Rows benchmarked beside the main map (``splatloc-bench --sift``)."""
 VIEWPOINT_ROWS = ("SplatLoc-rt (ours)", "ours, novel views")
 """Rows also evaluated on the viewpoint split (beside the SIFT baseline)."""
 VIEWPOINT_ABLATIONS = {

@@ -162,8 +162,11 @@ class LocalizerOptions:
     extraction; a full localization (culled by the prior) runs instead when fewer
     than ``video_min_tracks`` survive, when the tracked pose fails the checks, or
     after ``video_refresh_frames`` tracked frames. README, "Video"."""
-    video_min_tracks: int = 50
-    """Fewest surviving tracks to solve a frame from them."""
+    video_min_tracks: int = 100
+    """Fewest surviving tracks to solve a frame from them. Fewer, bunched where
+    the view is leaving the mapped surfaces, let the error grow: XFeat apartment
+    map, 92.4 % of the frames within 5cm/5deg at 50, 99.6 % at 100 (README,
+    "Video")."""
     video_refresh_frames: int = 15
     """Tracked frames (0.5 s at 30 fps) before a full localization renews the
     tracks: new landmarks come into view, and slipped tracks are replaced."""
