@@ -35,24 +35,58 @@ def test_start_keeps_the_inliers_of_a_pose():
     np.testing.assert_array_equal(t.points, [[1, 2], [5, 6]])
 
 
-def test_video_frames_are_tracked_then_renewed(e2e_map, e2e_scene):
+def _stream(e2e_map, e2e_scene, opts, frames=range(10, 16)):
+    seq = e2e_scene.train
+    with Localizer.from_file(e2e_map, opts) as loc:
+        return [
+            loc.localize_for_video(seq[i].rgb, seq.camera, 33.0 * n)
+            for n, i in enumerate(frames)
+        ]
+
+
+def test_video_frames_are_tracked_once_confirmed_then_renewed(e2e_map, e2e_scene):
     seq = e2e_scene.train
     opts = LocalizerOptions(video_refresh_frames=3, video_min_tracks=20)
-    results = []
-    with Localizer.from_file(e2e_map, opts) as loc:
-        for n, i in enumerate(range(10, 16)):
-            results.append(loc.localize_for_video(seq[i].rgb, seq.camera, 33.0 * n))
+    results = _stream(e2e_map, e2e_scene, opts, range(10, 17))
+    # full; full again, agreeing with the tracks (confirmed); three tracked frames;
+    # a full localization renews the tracks; the old tracks confirm the new ones
+    # on the next frame, which needs no extraction
     tracked = [r.tracked for r in results]
-    # full, three tracked frames, then a full localization renews the tracks
-    assert tracked == [False, True, True, True, False, True], tracked
-    for i, r in zip(range(10, 16), results, strict=True):
+    assert tracked == [False, False, True, True, True, False, True], tracked
+    assert "extract" not in results[6].timings_ms
+    for i, r in zip(range(10, 17), results, strict=True):
         assert r.success
         dt, dr = pose_error(r.cam_from_world, invert_pose(seq[i].T_wc))
         assert dt < 0.02 and dr < 1.0, (i, dt, dr)
-    t = results[1]
+    t = results[2]
     assert "extract" not in t.timings_ms and t.timings_ms["track"] > 0
-    assert t.used_prior and t.confidence == results[0].confidence
-    assert "extract" in results[4].timings_ms
+    assert t.used_prior and t.confidence == results[1].confidence
+    # the confirming frame paid for both: its tracks and a full localization
+    assert results[1].timings_ms["track"] > 0 and "extract" in results[1].timings_ms
+
+
+def test_tracks_a_second_pose_disagrees_with_never_localize(
+    e2e_map, e2e_scene, monkeypatch
+):
+    import splatloc_rt.localizer as L
+
+    monkeypatch.setattr(L, "_same_pose", lambda a, b: False)
+    opts = LocalizerOptions(video_min_tracks=20)
+    results = _stream(e2e_map, e2e_scene, opts)
+    assert all(r.success and not r.tracked for r in results)
+
+
+def test_same_pose_is_within_two_cm_and_two_degrees():
+    from splatloc_rt.localizer import _same_pose
+
+    a, b = np.eye(4), np.eye(4)
+    b[0, 3] = 0.019
+    assert _same_pose(a, b)
+    b[0, 3] = 0.021
+    assert not _same_pose(a, b)
+    c = np.eye(4)
+    c[:3, :3] = cv2.Rodrigues(np.array([0.0, np.radians(2.5), 0.0]))[0]
+    assert not _same_pose(a, c)
 
 
 @pytest.mark.parametrize("name", ["video_min_tracks", "video_refresh_frames"])

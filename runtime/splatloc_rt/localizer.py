@@ -328,6 +328,17 @@ def _flat(image: np.ndarray) -> bool:
     return float(image[::8, ::8].std()) < 1.0
 
 
+_SAME_POSE_M, _SAME_POSE_DEG = 0.02, 2.0
+"""Two poses of one frame, from its tracks and from a full localization, agree
+within this: right poses of the room and apartment lie within 1 cm of the truth,
+and the wrong anchors tracking must not spread were 6-16 cm off (tiny scene)."""
+
+
+def _same_pose(a: np.ndarray, b: np.ndarray) -> bool:
+    dt, dr = pose_error(a, b)
+    return dt <= _SAME_POSE_M and dr <= _SAME_POSE_DEG
+
+
 def _added(a: dict[str, float], b: dict[str, float]) -> dict[str, float]:
     """Stage timings of two tries of one frame, added up."""
     return {k: a.get(k, 0.0) + b.get(k, 0.0) for k in {*a, *b}}
@@ -475,6 +486,7 @@ class Localizer:
         self._warned_unreachable = False
         self._prior: tuple[np.ndarray, float] | None = None
         self._tracks: Tracks | None = None
+        self._witness: Tracks | None = None  # old confirmed tracks checking new ones
         # PnP without USAC's local optimisation, half its time: for tracked frames,
         # and frames after one over the latency budget (:meth:`_finish`)
         self._lean_pnp = replace(self._pnp, local_optimization=False)
@@ -553,42 +565,63 @@ class Localizer:
         ):
             prior = self._prior[0]
         image, camera = self._prepare(image, camera)
-        spent: dict[str, float] = {}  # stages of tries that did not give the pose
-        res = None
-        if prior is not None and self._tracks is not None:
-            res = self._tracked(image, camera)
-            if not res.success:
-                spent, res = res.timings_ms, None
-        if res is None:
-            self._tracks = None
-            res = self._run(image, camera, prior=prior)
-            if prior is not None and not res.success:
-                first = res
-                res = self._run(image, camera, prior=None)
-                spent = _added(spent, first.timings_ms)
-                why = f"prior failed ({first.reason}), retrieval used"
-                res = replace(res, reason=res.reason or why)
-            if res.success and self.options.video_tracking:
-                self._tracks = start_tracks(image, res.inliers, res.confidence)
+        o, t, w = self.options, self._tracks, self._witness
+        if prior is None:
+            t = w = None
+        tracked, follows = self._tracked(image, camera, t) if t else (None, None)
+        if follows is not None and t.confirmed and t.age < o.video_refresh_frames:
+            self._tracks = follows
+            self._prior = (tracked.cam_from_world, ts)
+            return tracked
+        spent = tracked.timings_ms if tracked is not None else {}
+        if follows is not None and w is not None:  # new tracks, old ones to check
+            seen, w_follows = self._tracked(image, camera, w)
+            spent = _added(spent, seen.timings_ms)
+            if w_follows is not None and _same_pose(
+                seen.cam_from_world, tracked.cam_from_world
+            ):
+                self._tracks, self._witness = replace(follows, confirmed=True), None
+                self._prior = (tracked.cam_from_world, ts)
+                return replace(tracked, timings_ms=spent)
+        res = self._run(image, camera, prior=prior)
+        if prior is not None and not res.success:
+            first = res
+            res = self._run(image, camera, prior=None)
+            spent = _added(spent, first.timings_ms)
+            why = f"prior failed ({first.reason}), retrieval used"
+            res = replace(res, reason=res.reason or why)
+        agree = follows is not None and res.success
+        agree = agree and _same_pose(tracked.cam_from_world, res.cam_from_world)
+        renewal = agree and t.confirmed
+        self._tracks, self._witness = None, follows if renewal else None
+        if res.success and o.video_tracking:
+            # new tracks localize on their own once a second, independent pose
+            # agrees with theirs: this one (first tracks) or, at a renewal, that
+            # of the old tracks on the next frame (the old ones checking them)
+            confirmed = agree and not renewal
+            self._tracks = start_tracks(image, res.inliers, res.confidence, confirmed)
+        elif follows is not None and t.confirmed:  # renewal failed: keep tracking
+            self._tracks = follows
+            res, spent = replace(tracked, timings_ms=_added(spent, res.timings_ms)), {}
         if spent:
             res = replace(res, timings_ms=_added(res.timings_ms, spent))
         if res.success:
             self._prior = (res.cam_from_world, ts)
         return res
 
-    def _tracked(self, image: np.ndarray, cam: Camera) -> LocalizeResult:
-        """The pose from the tracks followed into ``image`` (:mod:`.track`), or a
-        failure saying why a full localization must run: too few tracks left, PnP
-        counting too few of them as inliers, or the tracks due for renewal."""
-        o, t, timer = self.options, self._tracks, _Timer()
-        if t.age >= o.video_refresh_frames:
-            return _failed("tracks due for renewal", {}, timings_ms=timer.total())
+    def _tracked(
+        self, image: np.ndarray, cam: Camera, t: Tracks
+    ) -> tuple[LocalizeResult, Tracks | None]:
+        """(the pose from tracks ``t`` followed into ``image``, the tracks it
+        leaves) (:mod:`.track`), or (a failure saying why, None): too few tracks
+        left, or PnP counting too few of them as inliers."""
+        o, timer = self.options, _Timer()
         with timer.stage("track"):
             g = to_gray(image)
             pts, ids = follow(t, g)
         n = len(pts)
         if n < o.video_min_tracks:
-            return _failed(f"{n} tracks left", {}, timings_ms=timer.total())
+            return _failed(f"{n} tracks left", {}, timings_ms=timer.total()), None
         with timer.stage("pnp"):
             pnp = estimate_pose(pts, self._xyz[ids], cam, self._lean_pnp)
         # most tracks must agree: a tracked frame skips the acceptance model
@@ -599,10 +632,12 @@ class Localizer:
             or pnp.reprojection_error_px > o.max_reprojection_error_px
         ):
             reason = f"{pnp.num_inliers} of {n} tracks fit a pose"
-            return _failed(reason, {}, timings_ms=timer.total())
+            return _failed(reason, {}, timings_ms=timer.total()), None
         keep = pnp.inlier_mask
-        self._tracks = Tracks(g, pts[keep], ids[keep], t.age + 1, t.confidence)
-        return LocalizeResult(
+        follows = replace(
+            t, gray=g, points=pts[keep], landmark_ids=ids[keep], age=t.age + 1
+        )
+        res = LocalizeResult(
             True,
             pnp.cam_from_world,
             num_keypoints=n,
@@ -617,6 +652,7 @@ class Localizer:
             hypothesis_from_world=pnp.cam_from_world,
             tracked=True,
         )
+        return res, follows
 
     def memory_report(self) -> dict[str, int]:
         """Resident bytes per component: map sections, ONNX sessions, caches, and the

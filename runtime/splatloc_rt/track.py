@@ -6,8 +6,10 @@ test paths), so its landmarks move a few pixels. Following them costs a few ms w
 an extraction costs 50-250 ms. The pose still comes from PnP against the map's 3D
 landmarks, so it does not drift the way visual odometry does. Two checks drop the
 tracks that slip: flow run backwards must come back within ``fb_max_px``, and PnP
-must count the track as an inlier. A full localization renews the tracks when too
-few remain, or after a set number of frames (``LocalizerOptions.video_*``).
+must count the track as an inlier. Tracks localize frames on their own only once
+a second full localization agreed with them (``Tracks.confirmed``); a full
+localization renews them when too few remain, or after a set number of frames
+(``LocalizerOptions.video_*``).
 """
 
 from __future__ import annotations
@@ -32,6 +34,10 @@ class Tracks:
     """Frames followed since the full localization that found them."""
     confidence: float = 0.0
     """``LocalizeResult.confidence`` of that localization."""
+    confirmed: bool = False
+    """True once a second, independent localization agreed with the pose these
+    tracks gave: only confirmed tracks localize frames on their own, so that one
+    wrong pose is not carried on for ``video_refresh_frames`` frames."""
 
 
 def gray(image: np.ndarray) -> np.ndarray:
@@ -39,7 +45,9 @@ def gray(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
 
-def start(image: np.ndarray, rows: np.ndarray, confidence: float) -> Tracks:
+def start(
+    image: np.ndarray, rows: np.ndarray, confidence: float, confirmed: bool = False
+) -> Tracks:
     """Tracks from a pose's match rows ``(u, v, landmark id, inlier)``
     (``LocalizeResult.inliers``): its inliers only."""
     keep = rows[:, 3] > 0
@@ -48,6 +56,7 @@ def start(image: np.ndarray, rows: np.ndarray, confidence: float) -> Tracks:
         np.ascontiguousarray(rows[keep, :2], np.float32),
         rows[keep, 2].astype(np.int64),
         confidence=confidence,
+        confirmed=confirmed,
     )
 
 
