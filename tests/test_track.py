@@ -76,16 +76,16 @@ def test_tracks_a_second_pose_disagrees_with_never_localize(
     assert all(r.success and not r.tracked for r in results)
 
 
-def test_same_pose_is_within_two_cm_and_two_degrees():
+def test_same_pose_is_within_one_cm_and_one_degree():
     from splatloc_rt.localizer import _same_pose
 
     a, b = np.eye(4), np.eye(4)
-    b[0, 3] = 0.019
+    b[0, 3] = 0.0095
     assert _same_pose(a, b)
-    b[0, 3] = 0.021
+    b[0, 3] = 0.0105
     assert not _same_pose(a, b)
     c = np.eye(4)
-    c[:3, :3] = cv2.Rodrigues(np.array([0.0, np.radians(2.5), 0.0]))[0]
+    c[:3, :3] = cv2.Rodrigues(np.array([0.0, np.radians(1.2), 0.0]))[0]
     assert not _same_pose(a, c)
 
 

@@ -328,10 +328,12 @@ def _flat(image: np.ndarray) -> bool:
     return float(image[::8, ::8].std()) < 1.0
 
 
-_SAME_POSE_M, _SAME_POSE_DEG = 0.02, 2.0
-"""Two poses of one frame, from its tracks and from a full localization, agree
-within this: right poses of the room and apartment lie within 1 cm of the truth,
-and the wrong anchors tracking must not spread were 6-16 cm off (tiny scene)."""
+_SAME_POSE_M, _SAME_POSE_DEG = 0.01, 1.0
+"""Two poses of one frame (its tracks', a full localization's or older tracks')
+agree within this, and only then do new tracks localize frames on their own. At
+2 cm / 2 deg two XFeat near-misses 2-3.5 cm off confirmed each other and the
+tracks carried them 5-8 cm off for 15 frames (apartment: 92.0 % within 5cm/5deg,
+99.6 % at 1 cm / 1 deg; README, "Video")."""
 
 
 def _same_pose(a: np.ndarray, b: np.ndarray) -> bool:
