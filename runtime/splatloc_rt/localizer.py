@@ -551,6 +551,13 @@ class Localizer:
             return self._video(image, camera, timestamp_ms)
 
     def _video(self, image, camera, timestamp_ms) -> LocalizeResult:
+        """One frame of a stream. Confirmed tracks younger than
+        ``video_refresh_frames`` give the pose alone. New tracks with a witness
+        (the old tracks, after a renewal) give it when the witness agrees.
+        Otherwise a full localization runs (the prior culls, retrieval if that
+        fails); the tracks it starts are confirmed when the tracked pose of this
+        frame agreed with it, except at a renewal, where the old tracks become the
+        witness of the next frame; if a renewal fails, the old tracks go on."""
         self._check_open()
         ts = float(timestamp_ms)
         if not math.isfinite(ts):
