@@ -123,10 +123,12 @@ def test_failed_retries_are_reported_and_blank_frames_not_retried(e2e_map, e2e_s
         res = loc.localize(noise, cam)
     assert not res.success and "also rejected" not in res.reason
     assert "latency budget 0.001 ms: no room for a warp" in res.reason
-    # a warp starts only if one more attempt fits: with attempts of 2 s none does
-    opts = LocalizerOptions(latency_budget_ms=1000)
+    # a warp starts only if one more attempt fits (a budget no real frame nears,
+    # so that the test does not depend on this machine's speed): with attempts
+    # of twice the budget none does
+    opts = LocalizerOptions(latency_budget_ms=1e6)
     with Localizer.from_file(e2e_map, opts) as loc:
-        loc._attempt_ms.extend([2000.0] * 8)
+        loc._attempt_ms.extend([2e6] * 8)
         res = loc.localize(noise, cam)
         assert "also rejected" not in res.reason and "no room for a warp" in res.reason
         # attempts of 1 ms leave room for every warp
