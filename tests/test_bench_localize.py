@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from splatloc_rt.mapfile import MapFile
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -25,23 +27,19 @@ def test_against_this_checkout_agrees_with_itself(e2e_map, e2e_scene, tmp_path):
     assert "after extraction / extraction" in report and f"{REPO.name} @ " in report
 
 
-def test_sift_side_by_side_options_and_the_glibc_memory_row(
-    e2e_map, e2e_scene, tmp_path
-):
+def test_sift_side_by_side_options_and_both_memory_rows(e2e_map, e2e_scene, tmp_path):
     cmd = [sys.executable, "-m", "splatloc_eval.bench_localize", str(e2e_map)]
     cmd += [str(e2e_scene.root), "--frames", "2", "--warmup", "0", "--sift"]
-    cmd += ["--keypoints", "256", "--option", "latency_budget_ms=100"]
-    cmd += ["--out", str(tmp_path)]
+    cmd += ["--option", "latency_budget_ms=100", "--out", str(tmp_path)]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     s = json.loads((tmp_path / "summary.json").read_text())
+    # no --keypoints: the map's own max_keypoints (what users get), half, quarter
+    top = MapFile.open(e2e_map).budgets.max_keypoints
+    assert sorted(map(int, s["settings"])) == [top // 4, top // 2, top]
     assert s["options"] == ["latency_budget_ms=100"]
     assert s["sift"]["latency_ms"]["total"]["n"] == 2
-    assert [(m["memory_arena"], m["mmap_threshold"]) for m in s["memory_arena"]] == [
-        (True, None),
-        (False, None),
-        (False, "1048576"),
-    ]
+    assert [m["memory_arena"] for m in s["memory_arena"]] == [True, False]
     report = (tmp_path / "report.md").read_text()
     assert "| SIFT | total |" in report and "x |" in report
     assert "Options: `latency_budget_ms=100`." in report

@@ -12,6 +12,7 @@ import pytest
 from splatloc_rt.camera import Camera
 from splatloc_rt.geometry import invert_pose, pose_error
 from splatloc_rt.localizer import RATIO_TEST, STAGES, Localizer, LocalizerOptions
+from splatloc_rt.memory import release_free_heap
 
 
 def test_keyframes_localize_within_a_centimetre(loc, e2e_scene):
@@ -62,8 +63,10 @@ def test_guided_rematching_only_refines_an_acceptable_pose(e2e_map, e2e_scene):
     with Localizer.from_file(e2e_map) as loc:
         res = loc.localize(f.rgb, f.camera)
     assert res.success and "guided" in res.timings_ms
-    # what evaluators report; "track" runs in video mode only
-    assert list(res.timings_ms) == [*STAGES[:-1], "total"] and STAGES[-1] == "track"
+    # what evaluators report; "track" runs in video mode only, "release" with the
+    # arena off only
+    assert list(res.timings_ms) == [*STAGES[:-2], "total"]
+    assert STAGES[-2:] == ("track", "release")
     opts = LocalizerOptions(min_inliers=res.num_inliers + 10_000)
     with Localizer.from_file(e2e_map, opts) as loc:
         plain = loc.localize(f.rgb, f.camera)
@@ -150,6 +153,19 @@ def test_memory_report_components(loc):
     assert rep["process_resident"] > rep["map.extractor"]
     assert rep["landmark_positions"] == loc._xyz.nbytes
     # extractor_session is measured in a fresh process: test_runtime_never_loads_torch
+
+
+def test_arena_off_releases_memory_and_gives_the_same_pose(e2e_map, e2e_scene):
+    f = e2e_scene.train[10]
+    with Localizer.from_file(e2e_map) as loc:
+        on = loc.localize(f.rgb, f.camera)
+    with Localizer.from_file(e2e_map, LocalizerOptions(memory_arena=False)) as loc:
+        off = loc.localize(f.rgb, f.camera)
+    assert off.success and np.allclose(off.cam_from_world, on.cam_from_world)
+    ms = off.timings_ms
+    assert "release" not in on.timings_ms and ms["release"] > 0
+    assert ms["total"] >= sum(v for k, v in ms.items() if k != "total")
+    assert release_free_heap() is (sys.platform == "linux")  # glibc's malloc_trim
 
 
 def test_budget_degrades_and_says_so(e2e_map, e2e_scene, caplog):

@@ -27,9 +27,8 @@ def _row(name):
     return row
 
 
-def _mem(arena, mmap, steady, peak):
-    return {"memory_arena": arena, "mmap_threshold": mmap, "steady_mb": steady,
-            "peak_mb": peak}  # fmt: skip
+def _mem(arena, steady, peak):
+    return {"memory_arena": arena, "steady_mb": steady, "peak_mb": peak}
 
 
 def test_index_holds_every_number_and_no_slot(tmp_path):
@@ -46,9 +45,8 @@ def test_index_holds_every_number_and_no_slot(tmp_path):
         "options": [],
         "sift": {"latency_ms": {"total": {"median": 120.0, "p99": 140.0}}},
         "memory_arena": [
-            _mem(True, None, 515.2, 515.4),
-            _mem(False, None, 185.0, 337.0),
-            _mem(False, "1048576", 137.0, 289.0),
+            _mem(True, 515.2, 515.4),
+            _mem(False, 137.0, 289.0),
         ],
     }
     meta = {"preset": "room", "seed": 3, "train_frames": 300, "test_frames": 150}
@@ -67,6 +65,7 @@ def test_index_holds_every_number_and_no_slot(tmp_path):
     assert "![matches 75](matches_75.png)" in text and "![ar 0](ar_0.png)" in text
     assert "Views the mapping never took" not in text  # no viewpoint results given
     # the budget table: each benchmarked map beside SIFT, memory per process
-    want = "| ours | – | 8 / 8 / 10 | 120 / 140 | 0.06x | 515 / 515 | 185 / 337 |"
-    assert want + " 137 / 289 |" in text
+    assert (
+        "| ours | – | 8 / 8 / 10 | 120 / 140 | 0.06x | 515 / 515 | 137 / 289 |" in text
+    )
     assert "| ours, edge | latency_budget_ms=100 | 8 / 8 / 10 | 120 / 140 |" in text

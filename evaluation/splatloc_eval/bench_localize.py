@@ -163,6 +163,12 @@ def startup(map_path: Path, options: LocalizerOptions, frame) -> tuple[dict, Loc
     }, loc
 
 
+def default_keypoints(top: int) -> tuple[int, ...]:
+    """The sweep when none is named: the map's own ``max_keypoints`` (what users
+    get, the row the summary line and the demo report) and its half and quarter."""
+    return (top // 4, top // 2, top)
+
+
 def run(
     map_path: Path,
     data: Path,
@@ -171,7 +177,7 @@ def run(
     split: str = "test",
     frames: int = 0,
     warmup: int = 3,
-    keypoints: tuple[int, ...] = (256, 512, 1024),
+    keypoints: tuple[int, ...] | None = None,
     threads: int = 2,
     against: Path | None = None,
     option_args: tuple[str, ...] = (),
@@ -187,6 +193,7 @@ def run(
     rss0 = resident_bytes()
     opts = LocalizerOptions(**{"threads": threads, **options})
     start, base = startup(map_path, opts, seq[int(idx[0])])
+    keypoints = keypoints or default_keypoints(base.options.max_keypoints)
     base.close()
     locs = {
         k: Localizer.from_file(map_path, dataclasses.replace(opts, max_keypoints=k))
@@ -321,19 +328,12 @@ def poses_moved(rs: list[dict]) -> dict:
     }
 
 
-MMAP_THRESHOLD = 1 << 20
-"""The memory sweep's third process runs with glibc's ``MALLOC_MMAP_THRESHOLD_`` at
-1 MiB: blocks that large are mmapped and go back to the system when freed. By
-default glibc raises the threshold as big blocks are freed, then serves them from
-its heap, which keeps every frame's largest temporaries (similarity matrices,
-onnxruntime's activations with the arena off) resident."""
-
-
 def probe_memory(
     map_path: Path, data: Path, split: str, frames: int, arena: bool, options=None
 ):
     """One localizer in this (fresh) process: steady resident and peak memory and
-    median latency, with onnxruntime's memory arena on or off."""
+    median latency, with onnxruntime's memory arena on or off (off also hands the
+    freed heap back to the OS after each frame, as ``memory_arena=False`` does)."""
     seq = open_dataset(data)[split]
     idx = np.linspace(0, len(seq) - 1, min(frames, len(seq))).astype(int)
     imgs = [seq[int(i)] for i in idx]
@@ -345,7 +345,6 @@ def probe_memory(
         steady = resident_bytes()
     return {
         "memory_arena": arena,
-        "mmap_threshold": os.environ.get("MALLOC_MMAP_THRESHOLD_"),
         "baseline_mb": base / 2**20,
         "steady_mb": steady / 2**20,
         "peak_mb": peak_resident_bytes() / 2**20,
@@ -356,13 +355,9 @@ def probe_memory(
 def memory_sweep(
     map_path: Path, data: Path, split: str, frames: int, option_args=()
 ) -> list[dict]:
-    """:func:`probe_memory` with the arena on, off, and off with glibc's mmap
-    threshold at :data:`MMAP_THRESHOLD`, each in its own process."""
+    """:func:`probe_memory` with the arena on and off, each in its own process."""
     out = []
-    for arena, mmap in ((True, None), (False, None), (False, MMAP_THRESHOLD)):
-        env = {k: v for k, v in os.environ.items() if k != "MALLOC_MMAP_THRESHOLD_"}
-        if mmap is not None:
-            env["MALLOC_MMAP_THRESHOLD_"] = str(mmap)
+    for arena in (True, False):
         cmd = [
             sys.executable,
             "-m",
@@ -377,7 +372,7 @@ def memory_sweep(
             str(int(arena)),
             *(x for o in option_args for x in ("--option", o)),
         ]
-        res = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
+        res = subprocess.run(cmd, check=True, capture_output=True, text=True)
         out.append(json.loads(res.stdout.strip().splitlines()[-1]))
     return out
 
@@ -439,18 +434,16 @@ def report_markdown(s: dict) -> str:
             )
     lines += [
         "",
-        "One localizer per process (fresh): onnxruntime's memory arena on and off, "
-        f"and off with glibc's `MALLOC_MMAP_THRESHOLD_={MMAP_THRESHOLD}` (freed "
-        "blocks of 1 MiB or more go back to the system):",
+        "One localizer per process (fresh): onnxruntime's memory arena on, and off "
+        "(activations freed after each run, the freed heap handed back to the OS "
+        "after each frame):",
         "",
-        "| memory arena | glibc mmap threshold | steady resident MB | peak MB | "
-        "median ms |",
-        "|---|---|---|---|---|",
+        "| memory arena | steady resident MB | peak MB | median ms |",
+        "|---|---|---|---|",
     ]
     for m in s["memory_arena"]:
         lines.append(
-            f"| {'on' if m['memory_arena'] else 'off'} | "
-            f"{m.get('mmap_threshold') or 'default'} | {m['steady_mb']:.0f} | "
+            f"| {'on' if m['memory_arena'] else 'off'} | {m['steady_mb']:.0f} | "
             f"{m['peak_mb']:.0f} | {m['median_ms']:.0f} |"
         )
     if "against" in s:
@@ -566,8 +559,9 @@ def main(argv: list[str] | None = None) -> int:
         "--keypoints",
         type=int,
         nargs="+",
-        default=[256, 512, 1024],
-        help="max_keypoints settings of the sweep",
+        default=None,
+        help="max_keypoints settings of the sweep (default: the map's own "
+        "max_keypoints, its half and its quarter)",
     )
     p.add_argument(
         "--threads", type=int, default=2, help="onnxruntime intra-op threads"
@@ -646,13 +640,13 @@ def main(argv: list[str] | None = None) -> int:
         split=a.split,
         frames=a.frames,
         warmup=a.warmup,
-        keypoints=tuple(a.keypoints),
+        keypoints=tuple(a.keypoints or ()),
         threads=a.threads,
         against=a.against,
         option_args=tuple(a.option),
         sift=a.sift,
     )
-    top = s["settings"][str(max(a.keypoints))]["latency_ms"]
+    top = s["settings"][max(s["settings"], key=int)]["latency_ms"]
     print(
         f"splatloc-bench: median {top['total']['median']:.0f} ms end to end "
         f"(extract {top['extract']['median']:.0f} ms), peak RSS "

@@ -394,8 +394,7 @@ def _budget_table(benches: dict[str, dict]) -> str:
     for name, b in benches.items():
         top = b["settings"][max(b["settings"], key=int)]["latency_ms"]["total"]
         sift = b["sift"]["latency_ms"]["total"] if "sift" in b else None
-        mem = {(m["memory_arena"], bool(m.get("mmap_threshold"))): m
-               for m in b["memory_arena"]}  # fmt: skip
+        mem = {m["memory_arena"]: m for m in b["memory_arena"]}
         rows.append(
             {
                 "map": name,
@@ -405,11 +404,7 @@ def _budget_table(benches: dict[str, dict]) -> str:
                 "ratio": f"{top['median'] / sift['median']:.2f}x" if sift else None,
                 **{
                     k: f"{m['steady_mb']:.0f} / {m['peak_mb']:.0f}"
-                    for k, m in (
-                        ("on", mem.get((True, False))),
-                        ("off", mem.get((False, False))),
-                        ("glibc", mem.get((False, True))),
-                    )
+                    for k, m in (("on", mem.get(True)), ("off", mem.get(False)))
                     if m
                 },
             }
@@ -424,7 +419,6 @@ def _budget_table(benches: dict[str, dict]) -> str:
             ("ours / SIFT", "ratio", ""),
             ("MB steady / peak, arena on", "on", ""),
             ("arena off", "off", ""),
-            ("arena off, glibc mmap 1 MiB", "glibc", ""),
         ],
     )
 

@@ -87,9 +87,10 @@ VARIANTS_FULL = (
     Variant(
         "ours, XFeat edge",
         "the edge configuration: XFeat extractor (Apache-2.0 weights, mapped from "
-        "scratch), latency budget 100 ms (README, 'Decisions')",
+        "scratch), latency budget 100 ms, onnxruntime's arena off (README, "
+        "'Decisions')",
         extractor="xfeat",
-        options=("latency_budget_ms=100",),
+        options=("latency_budget_ms=100", "memory_arena=false"),
     ),
     Variant(
         "stored descriptors",

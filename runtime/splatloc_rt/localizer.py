@@ -38,7 +38,7 @@ from .geometry import camera_center, matrix_to_quat_wxyz, pose_error
 from .graph_check import check_decoder
 from .mapfile import MapFile
 from .match import MUTUAL, RATIO, match_descriptors, match_guided
-from .memory import resident_bytes
+from .memory import release_free_heap, resident_bytes
 from .pnp import PnPOptions, PnPResult, estimate_pose
 from .retrieval import rank, vlad
 from .track import Tracks, follow
@@ -140,7 +140,9 @@ class LocalizerOptions:
     """Threads for onnxruntime (intra-op) and OpenCV."""
     memory_arena: bool = True
     """Keep onnxruntime's memory arena between frames (faster; False frees the
-    extractor's activations after each frame, ~4x less resident memory)."""
+    extractor's activations after each run and hands the freed pages back to the
+    OS after each frame: XFeat room map ~225 -> ~100 MB resident between frames,
+    at ~10 ms per frame; ``splatloc-bench`` measures both)."""
     latency_budget_ms: float | None = None
     """Per-frame latency target in ms. A warp (``query_warps``) starts only when the
     frame's time so far plus one attempt (the median of recent first attempts) fits
@@ -391,9 +393,11 @@ STAGES: tuple[str, ...] = (
     "guided",
     "accept",
     "track",
+    "release",
 )
 """The stages ``LocalizeResult.timings_ms`` times, in pipeline order (plus "total");
-"track" runs instead of the rest on frames video mode tracks."""
+"track" runs instead of the rest on frames video mode tracks; "release" (handing
+freed memory back to the OS) only with ``memory_arena=False``."""
 
 
 class _Timer:
@@ -539,7 +543,7 @@ class Localizer:
     def localize(self, image: np.ndarray, camera: Camera) -> LocalizeResult:
         """Localize one frame from scratch (retrieval, no prior)."""
         with self._lock:
-            return self._run(image, camera, prior=None)
+            return self._released(self._run(image, camera, prior=None))
 
     def localize_for_video(
         self, image: np.ndarray, camera: Camera, timestamp_ms: float
@@ -548,7 +552,20 @@ class Localizer:
         landmarks directly and retrieval is skipped; on failure it falls back to
         retrieval. Timestamps must be finite and increase."""
         with self._lock:
-            return self._video(image, camera, timestamp_ms)
+            return self._released(self._video(image, camera, timestamp_ms))
+
+    def _released(self, res: LocalizeResult) -> LocalizeResult:
+        """With the arena off, hand the frame's freed memory back to the OS before
+        returning; its time is the "release" stage, counted in the total."""
+        if self.options.memory_arena:
+            return res
+        t = time.perf_counter()
+        release_free_heap()
+        ms = 1e3 * (time.perf_counter() - t)
+        total = res.timings_ms.get("total", 0.0) + ms
+        return replace(
+            res, timings_ms={**res.timings_ms, "release": ms, "total": total}
+        )
 
     def _video(self, image, camera, timestamp_ms) -> LocalizeResult:
         """One frame of a stream. Confirmed tracks younger than

@@ -37,3 +37,33 @@ def peak_resident_bytes() -> int:
     if kb is None:
         kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return int(kb) * 1024
+
+
+def _load_malloc_trim():
+    """glibc's ``malloc_trim``, or None where the C library has none (musl, macOS,
+    Windows): there freed heap pages stay with the process, as without this."""
+    import ctypes
+
+    try:
+        trim = ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError, TypeError):
+        return None
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    return trim
+
+
+_MALLOC_TRIM = _load_malloc_trim()
+
+
+def release_free_heap() -> bool:
+    """Hand the heap's free pages back to the OS; True where that is possible.
+
+    With onnxruntime's arena off, the extractor's activations are freed after each
+    run, but glibc keeps the freed pages resident for the next allocation: the XFeat
+    room map then holds ~155 MB between frames. Trimming after each frame holds
+    ~100 MB at ~10 ms per frame of page faults (``splatloc-bench``'s memory sweep).
+    """
+    if _MALLOC_TRIM is None:
+        return False
+    _MALLOC_TRIM(0)
+    return True
