@@ -51,3 +51,24 @@ def test_a_bad_option_is_named(e2e_map, e2e_scene, tmp_path):
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert out.returncode != 0
     assert "latency_budget_ms must be > 0" in out.stderr
+
+
+def test_video_times_the_whole_stream_and_counts_tracked_frames(
+    e2e_map, e2e_scene, tmp_path
+):
+    cmd = [sys.executable, "-m", "splatloc_eval.bench_localize", str(e2e_map)]
+    cmd += [str(e2e_scene.root), "--video", "--warmup", "0", "--keypoints", "512"]
+    cmd += ["--out", str(tmp_path)]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    n = len(e2e_scene.test)
+    assert s["video"] and s["frames"] == n  # every frame, --frames ignored
+    acc = s["settings"]["512"]["accuracy"]
+    assert 0 < acc["tracked"] < n  # the first frame is a full localization
+    # tracking ran on these frames, and more (those a full localization followed)
+    assert s["settings"]["512"]["latency_ms"]["track"]["n"] >= acc["tracked"]
+    assert "as a 30 fps stream" in (tmp_path / "report.md").read_text()
+    bad = cmd[:-2] + ["--against", str(REPO), "--out", str(tmp_path / "x")]
+    out = subprocess.run(bad, capture_output=True, text=True, timeout=60)
+    assert out.returncode != 0 and "--video with --against" in out.stderr

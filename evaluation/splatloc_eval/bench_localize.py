@@ -66,6 +66,10 @@ def percentiles(values: list[float]) -> dict[str, float]:
     }
 
 
+VIDEO_FRAME_MS = 1000.0 / 30.0
+"""Timestamp step of ``--video``: the generated paths are 30 fps streams."""
+
+
 def with_after_extract(timings: dict[str, float]) -> dict[str, float]:
     return {**timings, "after_extract": timings["total"] - timings.get("extract", 0)}
 
@@ -182,12 +186,19 @@ def run(
     against: Path | None = None,
     option_args: tuple[str, ...] = (),
     sift: bool = False,
+    video: bool = False,
 ) -> dict:
+    """Time the map's localizers (one per ``keypoints`` setting) frame by frame,
+    round-robin, beside SIFT and another checkout when asked. ``video``: every frame
+    of the split in order through ``localize_for_video`` at 30 fps (``frames`` is
+    ignored; SIFT, which has no video mode, localizes each frame)."""
+    if video and against:
+        raise ValueError("video=True with against: the other checkout serves localize")
     options = dict(localizer_option(o) for o in option_args)
     seq = open_dataset(data)[split]
     idx = (
         np.arange(len(seq))
-        if frames <= 0
+        if frames <= 0 or video
         else np.linspace(0, len(seq) - 1, min(frames, len(seq))).astype(int)
     )
     rss0 = resident_bytes()
@@ -215,7 +226,10 @@ def run(
         for m, (k, loc) in enumerate(locs.items()):  # round-robin over the settings
             first = other is not None and (n + m) % 2 == 1  # taking turns
             r = other.localize(int(i), k) if first else None
-            res = loc.localize(f.rgb, f.camera)
+            if video:
+                res = loc.localize_for_video(f.rgb, f.camera, n * VIDEO_FRAME_MS)
+            else:
+                res = loc.localize(f.rgb, f.camera)
             if other and not first:
                 r = other.localize(int(i), k)
             records.append(
@@ -223,6 +237,7 @@ def run(
                     f, k, gt, res.success, res.cam_from_world, res.num_inliers,
                     res.timings_ms,
                 )
+                | {"tracked": res.tracked}
             )  # fmt: skip
             if r is not None:
                 records[-1]["against"] = record(
@@ -256,6 +271,7 @@ def run(
         "memory_report": mem[max(keypoints)],
         "memory_arena": arena,
         "options": list(option_args),
+        "video": video,
         "settings": {},
     }
     for k in keypoints:
@@ -303,6 +319,7 @@ def setting_summary(rs: list[dict]) -> dict:
     acc["wrong_accepted"] = sum(
         r["success"] and not (r["t_err_m"] < 0.05 and r["r_err_deg"] < 5) for r in rs
     )
+    acc["tracked"] = sum(bool(r.get("tracked")) for r in rs)
     lat = {
         s: percentiles([r["timings_ms"][s] for r in rs if s in r["timings_ms"]])
         for s in STAGES
@@ -383,8 +400,15 @@ def report_markdown(s: dict) -> str:
         "# Runtime latency and memory",
         "",
         f"Map `{Path(s['map']).name}` ({s['map_bytes'] / 1e6:.2f} MB), {s['frames']} "
-        f"frames, each localized once per setting (round-robin). Peak resident memory "
-        f"of the runtime process: **{s['peak_rss_mb']:.0f} MB**.",
+        f"frames, each localized once per setting (round-robin)"
+        + (
+            ", in order as a 30 fps stream (`localize_for_video`; SIFT localizes "
+            "each frame)"
+            if s.get("video")
+            else ""
+        )
+        + f". Peak resident memory of the runtime process: "
+        f"**{s['peak_rss_mb']:.0f} MB**.",
         "",
         f"Start-up: map open + validation {st['map_open_ms']:.1f} ms, localizer "
         f"creation {st['localizer_create_ms']:.0f} ms, first frame "
@@ -409,8 +433,8 @@ def report_markdown(s: dict) -> str:
     lines += [
         "",
         "| max keypoints | median cm | median deg | 1cm/1deg | 5cm/5deg | localized "
-        "| wrong accepted |",
-        "|---|---|---|---|---|---|---|",
+        "| wrong accepted | tracked |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     accuracy = {k: v["accuracy"] for k, v in s["settings"].items()}
     if "sift" in s:
@@ -419,7 +443,8 @@ def report_markdown(s: dict) -> str:
         lines.append(
             f"| {k} | {a['median_t_cm']:.2f} | {a['median_r_deg']:.3f} | "
             f"{100 * a['recall_1cm_1deg']:.1f}% | {100 * a['recall_5cm_5deg']:.1f}% | "
-            f"{100 * a['localized']:.1f}% | {a['wrong_accepted']} |"
+            f"{100 * a['localized']:.1f}% | {a['wrong_accepted']} | "
+            f"{a.get('tracked', 0)} |"
         )
     if "sift" in s:
         sift = s["sift"]["latency_ms"]["total"]
@@ -595,6 +620,12 @@ def main(argv: list[str] | None = None) -> int:
         "latency over its",
     )
     p.add_argument(
+        "--video",
+        action="store_true",
+        help="every frame of the split in order through localize_for_video at 30 "
+        "fps (--frames is ignored; the report counts the tracked frames)",
+    )
+    p.add_argument(
         "--probe-arena", type=int, choices=[0, 1], default=None, help=argparse.SUPPRESS
     )  # internal: one memory probe, JSON out
     p.add_argument(
@@ -623,6 +654,12 @@ def main(argv: list[str] | None = None) -> int:
         return fail("splatloc-bench", f"--out {a.out} is a file; name a folder")
     if a.against and not (a.against / "runtime" / "splatloc_rt").is_dir():
         return fail("splatloc-bench", f"--against {a.against}: not a checkout")
+    if a.against and a.video:
+        return fail(
+            "splatloc-bench",
+            "--video with --against: the other checkout serves localize only; "
+            "time the stream without --against",
+        )
     try:
         MapFile.open(a.map).close()
     except (MapFormatError, OSError) as e:
@@ -645,6 +682,7 @@ def main(argv: list[str] | None = None) -> int:
         against=a.against,
         option_args=tuple(a.option),
         sift=a.sift,
+        video=a.video,
     )
     top = s["settings"][max(s["settings"], key=int)]["latency_ms"]
     print(
