@@ -7,12 +7,14 @@ import pytest
 from splatloc_eval.rejection import (
     KINDS,
     OTHER,
+    choose_weights,
     clopper_pearson,
     evaluate_must_reject,
     fit_weights,
     must_reject_items,
     perturb,
     rejection_summary,
+    wrong_accepts,
 )
 from splatloc_rt.accept import (
     FEATURES,
@@ -241,6 +243,29 @@ def test_fit_weights_separates_labels():
     w = fit_weights(pos, neg)
     assert len(w) == len(FEATURES) + 1
     assert w[1 + FEATURES.index("coverage")] > 1.0
+
+
+def test_a_wrong_pose_costs_more_until_none_is_accepted():
+    rng = np.random.default_rng(1)
+
+    def rec(good: bool, coverage: float) -> dict:
+        ev = {f: float(rng.normal(0, 0.1)) for f in FEATURES}
+        ev["coverage"] = float(rng.normal(coverage, 0.05))
+        return {"has_hypothesis": True, "evidence": ev, "ambiguous": False,
+                "h_t_err_m": 0.001 if good else 1.0, "h_r_err_deg": 0.1,
+                "num_inliers": 100, "num_matches": 200,
+                "reprojection_error_px": 1.0, "success": True}  # fmt: skip
+
+    right = [rec(True, 0.6) for _ in range(100)]
+    # wrong poses that look almost right (far views a few cm off): a cost-1 fit
+    # accepts some of them
+    near = [rec(False, 0.5) for _ in range(15)]
+    neg = [rec(False, 0.1) for _ in range(100)]
+    opts = LocalizerOptions()
+    assert wrong_accepts(right + near + neg, fit_weights(right + near, neg), opts)[1]
+    cost, w = choose_weights(right + near, neg, opts)
+    kept, wrong = wrong_accepts(right + near + neg, w, opts)
+    assert cost > 1 and wrong == 0 and kept >= 50
 
 
 def test_blank_and_noise_frames_are_rejected_with_a_reason(loc, e2e_scene):

@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from splatloc_rt.accept import DEFAULT_WEIGHTS, EXTRACTOR_WEIGHTS
 from splatloc_rt.camera import Camera
 from splatloc_rt.geometry import invert_pose, pose_error
 from splatloc_rt.localizer import RATIO_TEST, STAGES, Localizer, LocalizerOptions
@@ -185,12 +186,14 @@ def test_budget_degrades_and_says_so(e2e_map, e2e_scene, caplog):
         # well under budget (that frame itself was): the full PnP comes back
         assert loc._pose_pnp.local_optimization
         assert not loc.localize(f.rgb, f.camera).degraded
-        # extraction alone over budget: nothing later can reach it, say so once
+        # extraction alone over budget: nothing later can reach it; said once,
+        # when it is typical (the median of the last 8 frames), not for one frame
+        slow = replace(first, timings_ms={"extract": 15_000.0, "total": 16_000.0})
         with caplog.at_level("WARNING", logger="splatloc_rt"):
-            for _ in range(2):
-                slow = replace(
-                    first, timings_ms={"extract": 15_000.0, "total": 16_000.0}
-                )
+            for _ in range(4):
+                loc._finish(slow)
+            assert "out of reach" not in caplog.text  # 4 fast frames in the 8
+            for _ in range(4):
                 loc._finish(slow)
         assert not loc._lean
         warned = [r for r in caplog.records if "out of reach" in r.getMessage()]
@@ -267,5 +270,7 @@ def test_ratio_test_defaults_to_the_extractors_own(loc, e2e_map):
     assert loc._map.extractor.model_name not in RATIO_TEST
     assert loc.options.ratio_test == 1.0  # ALIKED: off
     assert RATIO_TEST["xfeat"] < 1.0
+    # so are the confidence model's weights (fitted per network)
+    assert loc._accept.weights == DEFAULT_WEIGHTS != EXTRACTOR_WEIGHTS["xfeat"]
     with Localizer.from_file(e2e_map, LocalizerOptions(ratio_test=0.8)) as other:
         assert other.options.ratio_test == 0.8

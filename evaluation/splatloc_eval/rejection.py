@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from splatloc_rt.accept import FEATURES
+from splatloc_rt.accept import FEATURES, confidence_of
 
 from .metrics import VIEW_BIN_THRESHOLD
 
@@ -368,13 +368,17 @@ def _design(recs: list[dict]) -> np.ndarray:
 
 
 def fit_weights(
-    positives_pool: list[dict], negatives: list[dict], l2: float = 0.1
+    positives_pool: list[dict],
+    negatives: list[dict],
+    l2: float = 0.1,
+    negative_weight: float = 1.0,
 ) -> tuple[float, ...]:
     """Logistic (Platt) weights, intercept first: label 1 when the hypothesis is
     within 5 cm / 5 deg. ``positives_pool``: records with ground truth (both labels
     occur); ``negatives``: must-reject records (label 0 unless a blurred or exposed
     frame's hypothesis is right about its source frame). Only records with a
-    hypothesis take part. Newton's method with an L2 penalty on the weights."""
+    hypothesis take part; a wrong one counts ``negative_weight`` times (a wrong pose
+    is worse than none). Newton's method with an L2 penalty on the weights."""
     tm, rd = VIEW_BIN_THRESHOLD
     recs, y = [], []
     for r in positives_pool + negatives:
@@ -383,18 +387,47 @@ def fit_weights(
             y.append(float(r["h_t_err_m"] <= tm and r["h_r_err_deg"] <= rd))
     X = np.c_[np.ones(len(recs)), _design(recs)]
     y = np.array(y)
+    sw = np.where(y > 0, 1.0, float(negative_weight))
     w = np.zeros(X.shape[1])
     pen = np.full(X.shape[1], l2)
     pen[0] = 0.0
     for _ in range(50):
         p = 1 / (1 + np.exp(-np.clip(X @ w, -50, 50)))
-        g = X.T @ (p - y) + pen * w
-        H = (X * (p * (1 - p))[:, None]).T @ X + np.diag(pen + 1e-9)
+        g = X.T @ (sw * (p - y)) + pen * w
+        H = (X * (sw * p * (1 - p))[:, None]).T @ X + np.diag(pen + 1e-9)
         step = np.linalg.solve(H, g)
         w -= step
         if np.abs(step).max() < 1e-8:
             break
     return tuple(float(round(v, 3)) for v in w)
+
+
+NEGATIVE_WEIGHTS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
+"""The costs of a wrong hypothesis :func:`choose_weights` tries, in order."""
+
+
+def wrong_accepts(records: list[dict], weights, opts) -> tuple[int, int]:
+    """(right, wrong) accepts of the recorded hypotheses under ``weights``: the
+    floor, not ambiguous, confidence >= ``opts.min_confidence``."""
+    a = _arrays(records, opts)
+    conf = np.array(
+        [confidence_of(r["evidence"], weights) if r.get("evidence") else 0.0
+         for r in records]
+    )  # fmt: skip
+    acc = a["floor"] & ~a["amb"] & (conf >= opts.min_confidence)
+    return int((acc & a["correct"]).sum()), int((acc & ~a["correct"]).sum())
+
+
+def choose_weights(pos: list[dict], neg: list[dict], opts) -> tuple[float, dict]:
+    """The weights of the first cost in :data:`NEGATIVE_WEIGHTS` that accepts no
+    wrong hypothesis of the calibration data itself at ``opts.min_confidence`` (a
+    cost-1 fit of an XFeat map accepted far views 5-25 cm off); the last if none
+    does. Returns (cost, weights)."""
+    for cost in NEGATIVE_WEIGHTS:
+        w = fit_weights(pos, neg, negative_weight=cost)
+        if wrong_accepts(pos + neg, w, opts)[1] == 0:
+            break
+    return cost, w
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -421,8 +454,13 @@ def main(argv: list[str] | None = None) -> int:
             fr, rj = load_run(r)
             pos += fr
             neg += rj
-        w = fit_weights(pos, neg)
-        print(f"weights (intercept, {', '.join(FEATURES)}):\n{w}")
+        cost, w = choose_weights(pos, neg, opts)
+        right, wrong = wrong_accepts(pos + neg, w, opts)
+        print(
+            f"weights (intercept, {', '.join(FEATURES)}), wrong hypotheses weighted "
+            f"{cost:g}x; in sample at min_confidence {opts.min_confidence}: {right} "
+            f"right, {wrong} wrong accepted:\n{w}"
+        )
         return 0
     if a.cmd == "table":
         pooled = {"legacy": [0, 0], "new": [0, 0]}

@@ -66,9 +66,22 @@ DEFAULT_WEIGHTS: tuple[float, ...] = (
     -9.996,
 )
 """Intercept then one weight per :data:`FEATURES` entry, fitted on calibration runs
-only (the room's viewpoint split, another room seed 2 and 20 synthetic frames per kind;
-``python -m splatloc_eval.rejection fit``, README "Rejection"). Refit them when matching
-or PnP change what inlier ratios and reprojection errors look like."""
+of an ALIKED map only (the room's viewpoint split, another room seed 2 and 20
+synthetic frames per kind; ``python -m splatloc_eval.rejection fit``, README
+"Rejection"). Refit them when matching or PnP change what inlier ratios and
+reprojection errors look like."""
+
+EXTRACTOR_WEIGHTS: dict[str, tuple[float, ...]] = {
+    "xfeat": (-5.781, -1.074, 8.287, 9.508, 1.331, 1.487, 4.357, 0.003, -3.112),
+}
+"""Weights per extractor network (the map's ``model_name``; others use
+:data:`DEFAULT_WEIGHTS`): the same evidence means other things for another network.
+With the ALIKED weights, 36 of the XFeat apartment map's 225 right hypotheses scored
+below 0.5. XFeat's come from the same calibration commands on the demo's XFeat room
+map, wrong hypotheses weighted 20x (``choose_weights``: the smallest cost with no
+wrong accept in its own data; at 1x, 12 far views 5-25 cm off were accepted). On
+the edge configuration: apartment 83.6 -> 92.0 %, room 98.7 -> 97.3 %, no wrong
+pose on either test split or on 725 must-reject queries (README, "Rejection")."""
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .accept import AcceptConfig, Assessment, KeyframeIndex, assess
+from .accept import (
+    DEFAULT_WEIGHTS,
+    EXTRACTOR_WEIGHTS,
+    AcceptConfig,
+    Assessment,
+    KeyframeIndex,
+    assess,
+)
 from .camera import Camera
 from .cull import in_frustum, limit, visible_from_keyframes
 from .decode import DescriptorSource
@@ -478,6 +485,7 @@ class Localizer:
             max_reprojection_error_px=o.max_reprojection_error_px,
             min_confidence=o.min_confidence,
             ambiguity_ratio=o.ambiguity_ratio,
+            weights=EXTRACTOR_WEIGHTS.get(ex.model_name, DEFAULT_WEIGHTS),
         )
         kf = map_file.keyframes
         self._kf_index = KeyframeIndex.from_poses(
@@ -489,6 +497,7 @@ class Localizer:
         # fp32 once, not per query (rank converts fp16 storage each call)
         self._global = np.asarray(map_file.keyframes.global_descriptors, np.float32)
         self._attempt_ms: deque[float] = deque(maxlen=_ATTEMPT_WINDOW)
+        self._extract_ms: deque[float] = deque(maxlen=_ATTEMPT_WINDOW)
         self._warned_unreachable = False
         self._prior: tuple[np.ndarray, float] | None = None
         self._tracks: Tracks | None = None
@@ -983,15 +992,20 @@ class Localizer:
         total = res.timings_ms.get("total", 0.0)
         extract = res.timings_ms.get("extract", 0.0)
         tunable = total - extract
+        self._extract_ms.append(extract)
         if extract >= budget:
-            if not self._warned_unreachable:
-                self._warned_unreachable = True
+            typical = float(np.median(self._extract_ms))
+            full = len(self._extract_ms) == self._extract_ms.maxlen
+            if full and typical >= budget and not self._warned_unreachable:
+                self._warned_unreachable = True  # not for one slow frame
                 log.warning(
                     "latency_budget_ms=%g is out of reach: extraction alone took "
-                    "%.0f ms (a lighter extractor, e.g. a map trained with "
-                    "--extractor xfeat, is the way under it); PnP stays full",
+                    "a median %.0f ms over the last %d frames (a lighter "
+                    "extractor, e.g. a map trained with --extractor xfeat, is the "
+                    "way under it); PnP stays full",
                     budget,
-                    extract,
+                    typical,
+                    len(self._extract_ms),
                 )
         elif total > budget and tunable > _TUNABLE_SHARE * budget:
             self._lean = True
