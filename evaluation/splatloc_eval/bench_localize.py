@@ -586,7 +586,9 @@ def main(argv: list[str] | None = None) -> int:
         nargs="+",
         default=None,
         help="max_keypoints settings of the sweep (default: the map's own "
-        "max_keypoints, its half and its quarter)",
+        "max_keypoints, its half and its quarter). With memory_arena=false, time one: "
+        "localizers in one process fault in the pages each other's release handed "
+        "back",
     )
     p.add_argument(
         "--threads", type=int, default=2, help="onnxruntime intra-op threads"

@@ -27,6 +27,7 @@ from splatloc_rt.cli_support import (
     setup_logging,
 )
 from splatloc_rt.localizer import STAGES
+from splatloc_rt.mapfile import MapFile
 
 from .rejection import report_section
 from .report import (
@@ -203,12 +204,20 @@ def run_eval(
     return json.loads((dest / "summary.json").read_text())
 
 
-def run_bench(map_path: Path, data: Path, dest: Path, options=()) -> dict:
+def run_bench(
+    map_path: Path, data: Path, dest: Path, options=(), sweep: bool = True
+) -> dict:
     """``splatloc-bench`` on 30 frames beside the SIFT baseline, in its own process
-    (it asserts that torch stays out of it)."""
+    (it asserts that torch stays out of it). ``sweep=False`` times only the map's
+    own ``max_keypoints``: with the arena off, localizers sharing a process fault in
+    the pages each other's release handed back (XFeat apartment map: 126 ms median
+    among three settings against 87 ms alone)."""
     cmd = [sys.executable, "-m", "splatloc_eval.bench_localize", str(map_path)]
     cmd += [str(data), "--frames", "30", "--sift", "--out", str(dest)]
     cmd += [f"--option={o}" for o in options]
+    if not sweep:
+        with MapFile.open(map_path) as m:
+            cmd += ["--keypoints", str(m.budgets.max_keypoints)]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     return json.loads((dest / "summary.json").read_text())
 
@@ -582,7 +591,9 @@ def main(argv: list[str] | None = None) -> int:
         if v is variants[0] or v.name in BENCH_ROWS:
             log(f"latency / memory benchmark of {v.name} beside SIFT ...")
             name = "bench" if v is variants[0] else f"bench_{_folder(v.name)}"
-            benches[v.name] = run_bench(maps[v.name], data, out / name, v.options)
+            benches[v.name] = run_bench(
+                maps[v.name], data, out / name, v.options, sweep=v is variants[0]
+            )
     (out / "report" / "latency_accuracy.png").write_bytes(
         (out / "bench" / "latency_accuracy.png").read_bytes()
     )
@@ -620,8 +631,6 @@ def _folder(name: str) -> str:
 
 
 def _landmarks(path: Path) -> int:
-    from splatloc_rt.mapfile import MapFile
-
     with MapFile.open(path) as m:
         return m.landmarks.count
 
