@@ -546,8 +546,10 @@ def plot_latency_accuracy(s: dict, path: Path) -> None:
     rec = [100 * s["settings"][k]["accuracy"]["recall_2cm_2deg"] for k in ks]
     fig, ax = plt.subplots(figsize=(5.5, 3.6), dpi=110)
     ax.errorbar(lat, rec, xerr=[np.zeros(len(ks)), tail], marker="o", capsize=3)
-    for k, x, y in zip(ks, lat, rec, strict=True):
-        ax.annotate(f"{k} kpts", (x, y), textcoords="offset points", xytext=(6, -10))
+    for i, (k, x, y) in enumerate(zip(ks, lat, rec, strict=True)):
+        # one line lower per setting: settings often land on the same point
+        dy = 6 - 12 * i
+        ax.annotate(f"{k} kpts", (x, y), textcoords="offset points", xytext=(6, dy))
     ax.set_xlabel("end-to-end latency, median (bar to p90), ms")
     ax.set_ylabel("recall at 2 cm / 2 deg, %")
     ax.set_title(
