@@ -418,7 +418,9 @@ def wrong_accepts(records: list[dict], weights, opts) -> tuple[int, int]:
     return int((acc & a["correct"]).sum()), int((acc & ~a["correct"]).sum())
 
 
-def choose_weights(pos: list[dict], neg: list[dict], opts) -> tuple[float, dict]:
+def choose_weights(
+    pos: list[dict], neg: list[dict], opts
+) -> tuple[float, tuple[float, ...]]:
     """The weights of the first cost in :data:`NEGATIVE_WEIGHTS` that accepts no
     wrong hypothesis of the calibration data itself at ``opts.min_confidence`` (a
     cost-1 fit of an XFeat map accepted far views 5-25 cm off); the last if none

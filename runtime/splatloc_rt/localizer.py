@@ -148,8 +148,9 @@ class LocalizerOptions:
     memory_arena: bool = True
     """Keep onnxruntime's memory arena between frames (faster; False frees the
     extractor's activations after each run and hands the freed pages back to the
-    OS after each frame: XFeat room map ~225 -> ~100 MB resident between frames,
-    at ~10 ms per frame; ``splatloc-bench`` measures both)."""
+    OS after each frame: XFeat room map 225 -> 130 MB resident between frames in
+    a fresh process, for 3-5 ms of release plus the next frame's page faults;
+    ``splatloc-bench`` measures both)."""
     latency_budget_ms: float | None = None
     """Per-frame latency target in ms. A warp (``query_warps``) starts only when the
     frame's time so far plus one attempt (the median of recent first attempts) fits

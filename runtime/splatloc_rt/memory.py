@@ -60,8 +60,9 @@ def release_free_heap() -> bool:
 
     With onnxruntime's arena off, the extractor's activations are freed after each
     run, but glibc keeps the freed pages resident for the next allocation: the XFeat
-    room map then holds ~155 MB between frames. Trimming after each frame holds
-    ~100 MB at ~10 ms per frame of page faults (``splatloc-bench``'s memory sweep).
+    room map then held 155 MB between frames. Trimming after each frame holds 130 MB
+    (``splatloc-bench``'s fresh-process sweep) for 3-5 ms plus the page faults of
+    the next frame's activations.
     """
     if _MALLOC_TRIM is None:
         return False
