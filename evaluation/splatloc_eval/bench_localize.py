@@ -191,9 +191,8 @@ def run(
     """Time the map's localizers (one per ``keypoints`` setting) frame by frame,
     round-robin, beside SIFT and another checkout when asked. ``video``: every frame
     of the split in order through ``localize_for_video`` at 30 fps (``frames`` is
-    ignored; SIFT, which has no video mode, localizes each frame)."""
-    if video and against:
-        raise ValueError("video=True with against: the other checkout serves localize")
+    ignored; SIFT, which has no video mode, localizes each frame; ``main`` refuses
+    it with ``against``, whose child serves ``localize`` only)."""
     options = dict(localizer_option(o) for o in option_args)
     seq = open_dataset(data)[split]
     idx = (

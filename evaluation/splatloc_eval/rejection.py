@@ -161,17 +161,31 @@ def _floor_ok(recs: list[dict], opts) -> np.ndarray:
     return np.array(ok, bool)
 
 
-def _arrays(recs: list[dict], opts) -> dict[str, np.ndarray]:
+def _arrays(recs: list[dict], opts, weights=None) -> dict[str, np.ndarray]:
+    """Per-record arrays of the rule's inputs; ``weights``: the confidence those
+    weights give the recorded evidence instead of the recorded confidence."""
     tm, rd = VIEW_BIN_THRESHOLD
     t = np.array([r["h_t_err_m"] for r in recs], float)
     r_ = np.array([r["h_r_err_deg"] for r in recs], float)
+    if weights is None:
+        conf = [r.get("confidence", 0.0) for r in recs]
+    else:
+        conf = [
+            confidence_of(r["evidence"], weights) if r.get("evidence") else 0.0
+            for r in recs
+        ]
     return {
         "floor": _floor_ok(recs, opts),
         "amb": np.array([r.get("ambiguous", False) for r in recs], bool),
-        "conf": np.array([r.get("confidence", 0.0) for r in recs], float),
+        "conf": np.array(conf, float),
         "correct": (t <= tm) & (r_ <= rd),
         "success": np.array([r["success"] for r in recs], bool),
     }
+
+
+def _accepted(a: dict[str, np.ndarray], threshold: float) -> np.ndarray:
+    """The rule on :func:`_arrays`: the floor, not ambiguous, confidence high enough."""
+    return a["floor"] & ~a["amb"] & (a["conf"] >= threshold)
 
 
 def _rate(k: int, n: int) -> dict:
@@ -224,7 +238,7 @@ def rejection_summary(records: list[dict], rejects: list[dict], opts) -> dict:
     out["must_reject"] = kinds
     curve = []
     for t in THRESHOLDS:
-        acc = a["floor"] & ~a["amb"] & (a["conf"] >= t)
+        acc = _accepted(a, t)
         wrong = int((acc & ~a["correct"]).sum())
         row = {
             "threshold": float(t),
@@ -234,7 +248,7 @@ def rejection_summary(records: list[dict], rejects: list[dict], opts) -> dict:
             "wrong_per_accepted": wrong / acc.sum() if acc.sum() else 0.0,
         }
         if rejects:
-            racc = b["floor"] & ~b["amb"] & (b["conf"] >= t) & ~b["correct"]
+            racc = _accepted(b, t) & ~b["correct"]
             row["must_reject_wrong"] = int(racc.sum())
             row["must_reject_rate"] = float(racc.mean())
         curve.append(row)
@@ -409,12 +423,8 @@ NEGATIVE_WEIGHTS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
 def wrong_accepts(records: list[dict], weights, opts) -> tuple[int, int]:
     """(right, wrong) accepts of the recorded hypotheses under ``weights``: the
     floor, not ambiguous, confidence >= ``opts.min_confidence``."""
-    a = _arrays(records, opts)
-    conf = np.array(
-        [confidence_of(r["evidence"], weights) if r.get("evidence") else 0.0
-         for r in records]
-    )  # fmt: skip
-    acc = a["floor"] & ~a["amb"] & (conf >= opts.min_confidence)
+    a = _arrays(records, opts, weights)
+    acc = _accepted(a, opts.min_confidence)
     return int((acc & a["correct"]).sum()), int((acc & ~a["correct"]).sum())
 
 
