@@ -8,7 +8,7 @@ from splatloc_rt.camera import Camera
 from splatloc_rt.cull import in_frustum, limit, visible_from_keyframes
 from splatloc_rt.geometry import invert_pose, look_at, pose_error
 from splatloc_rt.match import match_descriptors
-from splatloc_rt.pnp import PnPOptions, estimate_pose, reprojection_errors
+from splatloc_rt.pnp import PnPOptions, estimate_pose, refine_pose, reprojection_errors
 
 CAM = Camera(320, 320, 319.5, 239.5, 640, 480)
 
@@ -155,6 +155,22 @@ def test_pnp_exact_data_is_exact_and_refinement_helps():
         pose_error(ref.cam_from_world, T_cw)[0]
         <= pose_error(raw.cam_from_world, T_cw)[0] * 1.05
     )
+
+
+def test_refine_from_a_nearby_pose_recovers_the_pose_and_its_inliers():
+    p2, p3, T_cw, good = synthetic_scene(outliers=0.3, noise_px=0.0, seed=4)
+    rng = np.random.default_rng(0)
+    near = T_cw.copy()
+    near[:3, 3] += rng.normal(0, 0.005, 3)  # 5 mm off: ~1-2 px at 1-6 m
+    res = refine_pose(near, p2, p3, CAM, threshold_px=4.0)
+    assert res.success
+    dt, dr = pose_error(res.cam_from_world, T_cw)
+    assert dt < 1e-6 and dr < 1e-5
+    assert res.inlier_mask[good].all() and res.inlier_mask[~good].mean() < 0.03
+    # no match within the threshold of the start: nothing to refine on
+    far = T_cw.copy()
+    far[:3, 3] += [1.0, 0, 0]
+    assert not refine_pose(far, p2[:50], p3[:50], CAM, threshold_px=1.0).success
 
 
 def test_pnp_fails_cleanly_on_garbage():

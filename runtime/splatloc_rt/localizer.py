@@ -46,7 +46,7 @@ from .graph_check import check_decoder
 from .mapfile import MapFile
 from .match import MUTUAL, RATIO, match_descriptors, match_guided
 from .memory import release_free_heap, resident_bytes
-from .pnp import PnPOptions, PnPResult, estimate_pose
+from .pnp import PnPOptions, PnPResult, estimate_pose, refine_pose
 from .retrieval import rank, vlad
 from .track import Tracks, follow
 from .track import gray as to_gray
@@ -734,7 +734,7 @@ class Localizer:
 
     @property
     def _pose_pnp(self) -> PnPOptions:
-        """PnP settings of the first and the guided pose under the budget."""
+        """PnP settings of the first pose under the budget."""
         return self._lean_pnp if self._lean else self._pnp
 
     def _run(
@@ -956,9 +956,13 @@ class Localizer:
         return retrieved, ids
 
     def _guided(self, pnp, qi, li, kp, desc, lm_desc, ids, cam):
-        """Re-match with the first pose's projections, re-estimate; keep the result
+        """Re-match with the first pose's projections, refine that pose on the new
+        matches (Levenberg-Marquardt, :func:`.pnp.refine_pose`); keep the result
         with more inliers. A wrong first pose finds few consistent neighbours, a
-        right one recovers the matches nearest-neighbour search missed."""
+        right one recovers the matches nearest-neighbour search missed. Refining
+        instead of a second RANSAC: 9.7 -> 3.0 ms, and on the room and apartment
+        viewpoint splits 265 -> 268 of 375 right, 7 -> 5 wrong (README,
+        "Decisions")."""
         o = self.options
         T = pnp.cam_from_world
         pc = self._xyz[ids].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
@@ -975,7 +979,7 @@ class Localizer:
         gq, gl = gq[order], gl[order]
         if len(gq) < max(4, pnp.num_inliers):
             return pnp, qi, li
-        second = estimate_pose(kp[gq], self._xyz[ids[gl]], cam, self._pose_pnp)
+        second = refine_pose(T, kp[gq], self._xyz[ids[gl]], cam, self._pnp.threshold_px)
         if second.success and second.num_inliers > pnp.num_inliers:
             return second, gq, gl
         return pnp, qi, li

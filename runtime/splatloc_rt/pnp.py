@@ -4,6 +4,7 @@ One signature for every backend (as glue-factory does for its robust estimators)
 ``estimate_pose(points2d, points3d, camera, options) -> PnPResult``. Backends are
 OpenCV's USAC with MAGSAC++ scoring and OpenCV's classic RANSAC with a P3P minimal
 solver; both finish with the same LM refinement and inlier re-selection.
+``refine_pose`` runs that refinement alone, from a pose the matches were made around.
 """
 
 from __future__ import annotations
@@ -139,17 +140,50 @@ def estimate_pose(
     mask[inl.ravel()] = True
     if not opt.refine:
         T, err = _pose_and_errors(rvec, tvec, p2, p3, camera)
-    else:
-        for _ in range(2):  # refine, re-select inliers with the better pose, refine
-            rvec, tvec = cv2.solvePnPRefineLM(p3[mask], p2[mask], K, None, rvec, tvec)
-            T, err = _pose_and_errors(rvec, tvec, p2, p3, camera)
-            new = err < opt.threshold_px
-            if new.sum() < 4:
-                break
-            mask = new
-    mask &= err < opt.threshold_px
+        return _final(T, err, mask, opt.threshold_px)
+    return _refined(rvec, tvec, mask, p2, p3, camera, opt.threshold_px)
+
+
+def refine_pose(
+    cam_from_world: np.ndarray,
+    points2d: np.ndarray,
+    points3d: np.ndarray,
+    camera: Camera,
+    threshold_px: float,
+) -> PnPResult:
+    """Levenberg-Marquardt from a known pose on the matches it explains within
+    ``threshold_px``, inliers re-selected: for matches made around that pose's own
+    projections (guided re-matching), where RANSAC from scratch would only find the
+    same pose again, at several times the cost."""
+    p2 = np.ascontiguousarray(points2d, dtype=np.float64)
+    p3 = np.ascontiguousarray(points3d, dtype=np.float64)
+    T = np.asarray(cam_from_world, dtype=np.float64)
+    mask = reprojection_errors(T, p2, p3, camera) < threshold_px
     if mask.sum() < 4:
-        return _failure(n)
+        return _failure(len(p2))
+    rvec, _ = cv2.Rodrigues(T[:3, :3])
+    return _refined(
+        rvec, T[:3, 3].reshape(3, 1).copy(), mask, p2, p3, camera, threshold_px
+    )
+
+
+def _refined(rvec, tvec, mask, p2, p3, camera, threshold_px) -> PnPResult:
+    """Refine on ``mask``, re-select the inliers with the better pose, refine."""
+    K = camera.K
+    for _ in range(2):
+        rvec, tvec = cv2.solvePnPRefineLM(p3[mask], p2[mask], K, None, rvec, tvec)
+        T, err = _pose_and_errors(rvec, tvec, p2, p3, camera)
+        new = err < threshold_px
+        if new.sum() < 4:
+            break
+        mask = new
+    return _final(T, err, mask, threshold_px)
+
+
+def _final(T, err, mask, threshold_px) -> PnPResult:
+    mask = mask & (err < threshold_px)
+    if mask.sum() < 4:
+        return _failure(len(mask))
     return PnPResult(True, T, mask, int(mask.sum()), float(err[mask].mean()))
 
 
