@@ -15,11 +15,13 @@ def test_against_this_checkout_agrees_with_itself(e2e_map, e2e_scene, tmp_path):
     cmd = [sys.executable, "-m", "splatloc_eval.bench_localize", str(e2e_map)]
     cmd += [str(e2e_scene.root), "--frames", "2", "--warmup", "0"]
     cmd += ["--keypoints", "256", "--against", str(REPO), "--out", str(tmp_path)]
+    cmd += ["--option", "memory_arena=false"]  # the child runs the same options
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     s = json.loads((tmp_path / "summary.json").read_text())
     theirs = s["against"]["256"]
     assert theirs["latency_ms"]["after_extract"]["n"] == 2
+    assert "release" in theirs["latency_ms"]  # the arena-off stage, as in ours
     assert theirs["poses_moved"]["verdict_differs"] == 0
     assert theirs["poses_moved"]["max_t_m"] == 0.0
     assert theirs["accuracy"] == s["settings"]["256"]["accuracy"]

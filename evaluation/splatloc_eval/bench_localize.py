@@ -10,7 +10,8 @@ memory of this process, which never imports torch (checked). Writes ``frames.jso
 
 ``--against DIR`` times another checkout's runtime side by side (``git worktree add
 DIR main``): a child process imports ``splatloc_rt`` from ``DIR/runtime`` and
-localizes each frame in lockstep with this one, the two taking turns at going first,
+localizes each frame in lockstep with this one (with the same ``--option`` settings),
+the two taking turns at going first,
 so that machine load hits both alike; the report compares per-stage percentiles, the
 stages after extraction as a share of extraction, accuracy and how many poses moved.
 
@@ -74,10 +75,11 @@ def with_after_extract(timings: dict[str, float]) -> dict[str, float]:
     return {**timings, "after_extract": timings["total"] - timings.get("extract", 0)}
 
 
-def serve(map_path: Path, data: Path, split: str, threads: int) -> int:
+def serve(map_path: Path, data: Path, split: str, threads: int, options: dict) -> int:
     """The child of ``--against``: says which runtime it imported, then localizes
-    the frames named on stdin (``index max_keypoints``), one JSON line each; only
-    the public runtime API, so that older checkouts serve too."""
+    the frames named on stdin (``index max_keypoints``), one JSON line each, with
+    the parent's ``--option`` settings; only the public runtime API, so that older
+    checkouts serve too."""
     import splatloc_rt
 
     seq = open_dataset(data)[split]
@@ -86,7 +88,9 @@ def serve(map_path: Path, data: Path, split: str, threads: int) -> int:
     for line in sys.stdin:
         i, k = (int(x) for x in line.split())
         if k not in locs:
-            opts = LocalizerOptions(threads=threads, max_keypoints=k)
+            opts = LocalizerOptions(
+                **{**options, "threads": threads, "max_keypoints": k}
+            )
             locs[k] = Localizer.from_file(map_path, opts)
         f = seq[i]
         res = locs[k].localize(f.rgb, f.camera)
@@ -104,13 +108,22 @@ class Against:
     """Another checkout's runtime in a child process (:func:`serve`), one frame
     at a time."""
 
-    def __init__(self, root: Path, map_path: Path, data: Path, split: str, threads):
+    def __init__(
+        self,
+        root: Path,
+        map_path: Path,
+        data: Path,
+        split: str,
+        threads: int,
+        option_args: tuple[str, ...] = (),
+    ):
         runtime = (root / "runtime").resolve()
         if not (runtime / "splatloc_rt").is_dir():
             raise ValueError(f"--against {root}: no runtime/splatloc_rt in it")
         env = {**os.environ, "PYTHONPATH": str(runtime)}
         cmd = [sys.executable, "-m", "splatloc_eval.bench_localize", str(map_path)]
         cmd += [str(data), "--split", split, "--threads", str(threads), "--serve"]
+        cmd += [f"--option={o}" for o in option_args]
         self._proc = subprocess.Popen(
             cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env
         )
@@ -211,7 +224,11 @@ def run(
     }
     sift_loc = _sift_localizer(data) if sift else None
     sift_records = []
-    other = Against(against, map_path, data, split, threads) if against else None
+    other = (
+        Against(against, map_path, data, split, threads, option_args)
+        if against
+        else None
+    )
     for _ in range(warmup):
         for k, loc in locs.items():
             f = seq[int(idx[0])]
@@ -605,7 +622,8 @@ def main(argv: list[str] | None = None) -> int:
         type=Path,
         default=None,
         help="another checkout of this repository (git worktree add DIR main) whose "
-        "runtime localizes the same frames side by side, in a child process",
+        "runtime localizes the same frames side by side, in a child process, with "
+        "the same --option settings",
     )
     p.add_argument(
         "--option",
@@ -637,13 +655,13 @@ def main(argv: list[str] | None = None) -> int:
     add_common_arguments(p)
     a = p.parse_args(argv)
     setup_logging(a)
-    if a.serve:
-        return serve(a.map, a.data, a.split, a.threads)
     try:
         options = dict(localizer_option(o) for o in a.option)
         LocalizerOptions(**options)
     except (argparse.ArgumentTypeError, ValueError) as e:
         return fail("splatloc-bench", str(e))
+    if a.serve:
+        return serve(a.map, a.data, a.split, a.threads, options)
     if a.probe_arena is not None:  # before any check: the probe measures memory
         probe = probe_memory(
             a.map, a.data, a.split, a.frames, bool(a.probe_arena), options
