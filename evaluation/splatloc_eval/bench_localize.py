@@ -10,10 +10,10 @@ memory of this process, which never imports torch (checked). Writes ``frames.jso
 
 ``--against DIR`` times another checkout's runtime side by side (``git worktree add
 DIR main``): a child process imports ``splatloc_rt`` from ``DIR/runtime`` and
-localizes each frame in lockstep with this one (with the same ``--option`` settings),
-the two taking turns at going first,
-so that machine load hits both alike; the report compares per-stage percentiles, the
-stages after extraction as a share of extraction, accuracy and how many poses moved.
+localizes each frame in lockstep with this one, with the same ``--option``
+settings, the two taking turns at going first, so that machine load hits both alike;
+the report compares per-stage percentiles, the stages after extraction as a share of
+extraction, accuracy and how many poses moved.
 
 ``--sift`` adds the classical SIFT baseline (its map built from DATA's training split)
 to the same round-robin, so the report's latency ratio comes from one run.
