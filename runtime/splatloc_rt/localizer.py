@@ -105,11 +105,11 @@ class LocalizerOptions:
     frame where there was none."""
     guided_radius_px: float = 6.0
     """After a first pose with ``min_inliers`` inliers, every keypoint is re-matched
-    among the landmarks that project within this radius, and the pose re-estimated
-    (0 disables). A weaker first pose is not refined: re-matching around a wrong one
-    finds matches consistent with it and gets it accepted (on the room's 150 test
-    frames, refining from 12 inliers accepted 9 poses more than 5 cm off instead of
-    2, at the same recall)."""
+    among the landmarks that project within this radius, and the pose refined on
+    those matches (0 disables). A weaker first pose is not refined: re-matching
+    around a wrong one finds matches consistent with it and gets it accepted (on
+    the room's 150 test frames, refining from 12 inliers accepted 9 poses more than
+    5 cm off instead of 2, at the same recall)."""
     min_inliers: int = AcceptConfig.min_inliers
     """Fewest PnP inliers to accept a pose (and to refine it by guided matching)."""
     min_inlier_ratio: float = AcceptConfig.min_inlier_ratio
@@ -960,9 +960,9 @@ class Localizer:
         matches (Levenberg-Marquardt, :func:`.pnp.refine_pose`); keep the result
         with more inliers. A wrong first pose finds few consistent neighbours, a
         right one recovers the matches nearest-neighbour search missed. Refining
-        instead of a second RANSAC: 9.7 -> 3.0 ms, and on the room and apartment
-        viewpoint splits 265 -> 268 of 375 right, 7 -> 5 wrong (README,
-        "Decisions")."""
+        instead of a second RANSAC: 8.7 -> 2.6 ms median, and on the room and
+        apartment viewpoint splits 265 -> 268 of 375 right, 7 -> 5 wrong (README,
+        Benchmarks, ``splatloc-bench``)."""
         o = self.options
         T = pnp.cam_from_world
         pc = self._xyz[ids].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
