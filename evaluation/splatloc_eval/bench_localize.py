@@ -89,7 +89,7 @@ def serve(map_path: Path, data: Path, split: str, threads: int, options: dict) -
         i, k = (int(x) for x in line.split())
         if k not in locs:
             opts = LocalizerOptions(
-                **{**options, "threads": threads, "max_keypoints": k}
+                **{"threads": threads, **options, "max_keypoints": k}
             )
             locs[k] = Localizer.from_file(map_path, opts)
         f = seq[i]

@@ -107,6 +107,19 @@ def _failure(n: int) -> PnPResult:
     return PnPResult(False, np.eye(4), np.zeros(n, bool))
 
 
+def _correspondences(points2d, points3d) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) pixels and (N, 3) world points as contiguous float64, checked."""
+    p2 = np.ascontiguousarray(points2d, dtype=np.float64)
+    p3 = np.ascontiguousarray(points3d, dtype=np.float64)
+    if p2.ndim != 2 or p2.shape[1] != 2 or p3.shape != (len(p2), 3):
+        raise ValueError(
+            f"points2d must be (N, 2) and points3d (N, 3), got {p2.shape}, {p3.shape}"
+        )
+    if not (np.all(np.isfinite(p2)) and np.all(np.isfinite(p3))):
+        raise ValueError("correspondences contain NaN or Inf")
+    return p2, p3
+
+
 def estimate_pose(
     points2d: np.ndarray,
     points3d: np.ndarray,
@@ -116,14 +129,7 @@ def estimate_pose(
     """RANSAC PnP on (N, 2) pixels and (N, 3) world points, best matches first;
     needs N >= 4."""
     opt = options or PnPOptions()
-    p2 = np.ascontiguousarray(points2d, dtype=np.float64)
-    p3 = np.ascontiguousarray(points3d, dtype=np.float64)
-    if p2.ndim != 2 or p2.shape[1] != 2 or p3.shape != (len(p2), 3):
-        raise ValueError(
-            f"points2d must be (N, 2) and points3d (N, 3), got {p2.shape}, {p3.shape}"
-        )
-    if not (np.all(np.isfinite(p2)) and np.all(np.isfinite(p3))):
-        raise ValueError("correspondences contain NaN or Inf")
+    p2, p3 = _correspondences(points2d, points3d)
     n = len(p2)
     if n < 4:
         return _failure(n)
@@ -155,8 +161,7 @@ def refine_pose(
     ``threshold_px``, inliers re-selected: for matches made around that pose's own
     projections (guided re-matching), where RANSAC from scratch would only find the
     same pose again, at several times the cost."""
-    p2 = np.ascontiguousarray(points2d, dtype=np.float64)
-    p3 = np.ascontiguousarray(points3d, dtype=np.float64)
+    p2, p3 = _correspondences(points2d, points3d)
     T = np.asarray(cam_from_world, dtype=np.float64)
     mask = reprojection_errors(T, p2, p3, camera) < threshold_px
     if mask.sum() < 4:
@@ -181,6 +186,7 @@ def _refined(rvec, tvec, mask, p2, p3, camera, threshold_px) -> PnPResult:
 
 
 def _final(T, err, mask, threshold_px) -> PnPResult:
+    """The pose with the inliers within the threshold (a failure below 4)."""
     mask = mask & (err < threshold_px)
     if mask.sum() < 4:
         return _failure(len(mask))
