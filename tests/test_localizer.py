@@ -74,6 +74,40 @@ def test_guided_rematching_only_refines_an_acceptable_pose(e2e_map, e2e_scene):
     assert "guided" not in plain.timings_ms and plain.num_inliers <= res.num_inliers
 
 
+def test_guided_pose_wins_on_distinct_landmarks_not_repeated_ones(loc, e2e_scene):
+    # nearest-neighbour matching lets several keypoints take one landmark; a first
+    # pose whose inliers repeat landmarks must not outvote larger guided support
+    from splatloc_rt.localizer import _Timer
+    from splatloc_rt.pnp import estimate_pose
+
+    f = e2e_scene.train[10]
+    img, cam = loc._prepare(f.rgb, f.camera)
+    o = loc.options
+    kp, desc = loc._extract(img, 0.0, 1.0, o.max_keypoints, _Timer())
+    _, ids = loc._candidates(desc, cam, None, o.max_candidates, _Timer())
+    lm_desc, qi, li = loc._match(desc, ids, _Timer())
+    qi, li = qi[::4], li[::4]  # a first round with a quarter of the matches
+    first = estimate_pose(kp[qi], loc._xyz[ids[li]], cam, loc._pnp)
+    guided, _, _ = loc._guided(first, qi, li, kp, desc, lm_desc, ids, cam)
+    assert guided.num_inliers > 2 * first.num_inliers  # re-matching recovers them
+    # each first-round inlier seen 4 times: more inliers, the same landmarks
+    inl = first.inlier_mask
+    dup = np.tile(qi[inl], 3)
+    kp2 = np.vstack([kp, kp[dup] + 0.25])
+    desc2 = np.vstack([desc, desc[dup]])
+    qi2 = np.r_[qi, len(kp) + np.arange(len(dup))]
+    li2 = np.r_[li, np.tile(li[inl], 3)]
+    repeated = replace(
+        first, inlier_mask=np.r_[inl, np.ones(len(dup), bool)],
+        num_inliers=4 * first.num_inliers,
+    )  # fmt: skip
+    assert repeated.num_inliers > guided.num_inliers
+    again, gq, _ = loc._guided(repeated, qi2, li2, kp2, desc2, lm_desc, ids, cam)
+    assert again is not repeated
+    assert again.num_inliers == pytest.approx(guided.num_inliers, rel=0.05)
+    assert len(np.unique(gq)) == len(gq)  # one match per keypoint
+
+
 def test_other_image_sizes_are_resized(loc, e2e_scene):
     import cv2
 

@@ -958,11 +958,16 @@ class Localizer:
     def _guided(self, pnp, qi, li, kp, desc, lm_desc, ids, cam):
         """Re-match with the first pose's projections, refine that pose on the new
         matches (Levenberg-Marquardt, :func:`.pnp.refine_pose`); keep the result
-        with more inliers. A wrong first pose finds few consistent neighbours, a
-        right one recovers the matches nearest-neighbour search missed. Refining
-        instead of a second RANSAC: 8.7 -> 2.6 ms median, and on the room and
-        apartment viewpoint splits 265 -> 268 of 375 right, 7 -> 5 wrong (README,
-        Benchmarks, ``splatloc-bench``)."""
+        whose inliers hold more distinct landmarks. A wrong first pose finds few
+        consistent neighbours, a right one recovers the matches nearest-neighbour
+        search missed. Refining instead of a second RANSAC: 8.7 -> 2.6 ms median,
+        and on the room and apartment viewpoint splits 265 -> 268 of 375 right,
+        7 -> 5 wrong (README, Benchmarks, ``splatloc-bench``). Distinct landmarks,
+        not inliers: nearest-neighbour matching lets several keypoints take one
+        landmark, and counting each made the first pose win against guided support
+        that was larger (apartment test frame 33, novel-view map: 405 first-round
+        inliers on 339 landmarks against 391 guided; its inlier ratio of 0.26, over
+        all 1536 matches, then failed the confidence model)."""
         o = self.options
         T = pnp.cam_from_world
         pc = self._xyz[ids].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
@@ -977,10 +982,12 @@ class Localizer:
         )
         order = np.argsort(-gsim, kind="stable")
         gq, gl = gq[order], gl[order]
-        if len(gq) < max(4, pnp.num_inliers):
+        support = len(np.unique(li[pnp.inlier_mask]))
+        if len(gq) < max(4, support):
             return pnp, qi, li
         second = refine_pose(T, kp[gq], self._xyz[ids[gl]], cam, self._pnp.threshold_px)
-        if second.success and second.num_inliers > pnp.num_inliers:
+        # guided matches are one-to-one: their inliers are distinct landmarks
+        if second.success and second.num_inliers > support:
             return second, gq, gl
         return pnp, qi, li
 
