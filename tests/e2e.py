@@ -16,7 +16,6 @@ E2E_CONFIG_OVERRIDES = {
 def e2e_train_config():
     from splatloc_train.field import DistillConfig, FieldConfig
     from splatloc_train.landmarks import SelectionConfig
-    from splatloc_train.novel_views import NOVEL_VIEW_YAWS, NovelViewConfig
     from splatloc_train.train import TrainConfig
 
     o = E2E_CONFIG_OVERRIDES
@@ -26,6 +25,4 @@ def e2e_train_config():
         field=FieldConfig(log2_table_size=o["log2_table_size"]),
         distill=DistillConfig(max_steps=o["max_steps"], check_every=100),
         selection=SelectionConfig(n_landmarks=o["landmarks"]),
-        # opt-in, but on here: the end-to-end tests cover the stage and the export
-        novel_views=NovelViewConfig(yaw_deg=NOVEL_VIEW_YAWS),
     )

@@ -48,10 +48,10 @@ def test_fork_source_shares_exactly_the_stages_whose_configs_agree(tmp_path):
     by_name = {v.name: v for v in ALL}
     shared = {
         name: _fork_source(tmp_path, tmp_path / "ws", "room", by_name[name], ALL)[1]
-        for name in ("ours, novel views", "saliency 1000", "ours, t16")
+        for name in ("ours, no novel views", "saliency 1000", "ours, t16")
     }
     upstream = ("observe", "field", "gaussians", "gaussian_features")
-    assert shared["ours, novel views"] == (*upstream, "landmarks", "keyframes")
+    assert shared["ours, no novel views"] == (*upstream, "landmarks", "keyframes")
     assert shared["saliency 1000"] == upstream
     assert shared["ours, t16"] == ()  # another extractor: nothing in common
 

@@ -63,7 +63,8 @@ def test_virtual_poses_orbit_the_looked_at_point():
     assert virtual_poses(T, blank, on) == [None, None]
     down = look_at(np.array([0.0, 0.0, 1.5]), np.array([0.0, 0.0, 0.0]), [0, 1, 0])
     assert virtual_poses(down, depth, on) == [None, None]
-    assert virtual_poses(T, depth, NovelViewConfig()) == []  # the default: off
+    assert NovelViewConfig().yaw_deg == NOVEL_VIEW_YAWS  # on by default
+    assert virtual_poses(T, depth, NovelViewConfig(yaw_deg=())) == []  # off
 
 
 def test_merge_keeps_unseen_landmarks_and_unit_norm():

@@ -34,8 +34,9 @@ class Variant:
     """Gaussian preset trained into the workspace (``--gaussians`` rows only)."""
     landmark_score: str = "spawn"
     """``Sig`` of the saliency: the spawn pixel's score or the learned one."""
-    novel_views: bool = False
-    """Merge descriptors of virtual views into the landmarks' (stage novel_views)."""
+    novel_views: bool = True
+    """Merge descriptors of virtual views into the landmarks' (stage novel_views,
+    the default)."""
     options: tuple[str, ...] = ()
     """``NAME=VALUE`` LocalizerOptions of the row's evaluation (the runtime only:
     the workspace and the map do not depend on them)."""
@@ -43,8 +44,8 @@ class Variant:
     @property
     def ws_key(self) -> str:
         key = f"{self.selection}_{self.landmarks or 'default'}"
-        if self.novel_views:
-            key += "_novel-views"
+        if not self.novel_views:
+            key += "_no-novel-views"
         if self.extractor != "aliked-n16":
             key += f"_{self.extractor}"
         if self.gaussians is not None:
@@ -62,10 +63,10 @@ ALL = 10**9
 VARIANTS_FULL = (
     Variant("SplatLoc-rt (ours)", "saliency landmarks, fused descriptors, fp16"),
     Variant(
-        "ours, novel views",
-        "as ours, descriptors merged with those of the keyframes re-rendered 35° "
-        "to either side (splatloc-train --novel-views)",
-        novel_views=True,
+        "ours, no novel views",
+        "as ours, without the descriptors of the keyframes re-rendered 35° to "
+        "either side (splatloc-train --no-novel-views)",
+        novel_views=False,
     ),
     Variant("ours, int8", "as ours, descriptors int8 + scale", precision="int8"),
     Variant(
@@ -158,7 +159,7 @@ VARIANTS_QUICK = tuple(
     if v.name
     in (
         "SplatLoc-rt (ours)",
-        "ours, novel views",
+        "ours, no novel views",
         "ours, XFeat edge",
         "stored descriptors",
         "saliency 1000",
@@ -177,7 +178,7 @@ VIDEO_ROWS = {
 and options they use, description)."""
 BENCH_ROWS = ("ours, XFeat edge",)
 """Rows benchmarked beside the main map (``splatloc-bench --sift``)."""
-VIEWPOINT_ROWS = ("SplatLoc-rt (ours)", "ours, novel views")
+VIEWPOINT_ROWS = ("SplatLoc-rt (ours)", "ours, no novel views")
 """Rows also evaluated on the viewpoint split (beside the SIFT baseline)."""
 VIEWPOINT_ABLATIONS = {
     "ours, no zoom": ("query_warps=90:1,-90:1,45:1,-45:1",),
@@ -187,7 +188,7 @@ VIEWPOINT_ABLATIONS = {
 
 
 def train_config(preset: str, v: Variant | None = None):
-    from splatloc_train.novel_views import NOVEL_VIEW_YAWS, NovelViewConfig
+    from splatloc_train.novel_views import NovelViewConfig
     from splatloc_train.train import DEFAULT_PRESET, PRESETS
 
     cfg = PRESETS[DEFAULT_PRESET]
@@ -210,8 +211,6 @@ def train_config(preset: str, v: Variant | None = None):
             gaussians=v.gaussians,
             landmark_score=v.landmark_score,
         )
-        if v.novel_views:
-            cfg = dataclasses.replace(
-                cfg, novel_views=NovelViewConfig(yaw_deg=NOVEL_VIEW_YAWS)
-            )
+        if not v.novel_views:
+            cfg = dataclasses.replace(cfg, novel_views=NovelViewConfig(yaw_deg=()))
     return cfg

@@ -18,7 +18,7 @@ from splatloc_rt.cli_support import (
 from .data import open_dataset
 from .features.networks import NETWORKS
 from .gaussians.train import PRESETS as GAUSSIAN_PRESETS
-from .novel_views import NOVEL_VIEW_YAWS, NovelViewConfig
+from .novel_views import NovelViewConfig
 from .train import DEFAULT_PRESET, PRESETS, TrainConfig, train
 from .workspace import Workspace, WorkspaceError
 
@@ -96,10 +96,8 @@ def _config(a: argparse.Namespace) -> TrainConfig:
         )
     if a.landmark_score:
         cfg = dataclasses.replace(cfg, landmark_score=a.landmark_score)
-    if a.novel_views:
-        cfg = dataclasses.replace(
-            cfg, novel_views=NovelViewConfig(yaw_deg=NOVEL_VIEW_YAWS)
-        )
+    if a.no_novel_views:
+        cfg = dataclasses.replace(cfg, novel_views=NovelViewConfig(yaw_deg=()))
     return cfg
 
 
@@ -147,10 +145,10 @@ def main(argv: list[str] | None = None) -> int:
         "(default: the preset's)",
     )
     p.add_argument(
-        "--novel-views",
+        "--no-novel-views",
         action="store_true",
-        help="merge descriptors of the keyframes re-rendered 35 deg to either side "
-        "into the landmarks' (stage novel_views; measured, not the default: README)",
+        help="skip stage novel_views (descriptors of the keyframes re-rendered 35 "
+        "deg to either side merged into the landmarks'; README, 'Decisions')",
     )
     add_common_arguments(p)
     a = p.parse_args(argv)

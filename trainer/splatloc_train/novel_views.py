@@ -1,4 +1,4 @@
-"""Landmark descriptors from views the mapping never took (opt-in).
+"""Landmark descriptors from views the mapping never took (on by default).
 
 ALIKED is neither viewpoint- nor scale-invariant, and the fused descriptor of a
 landmark is the mean over the keyframes' own viewpoints: a query 30-45 degrees off
@@ -8,8 +8,10 @@ to either side), ALIKED runs on those renders, and the descriptors sampled at th
 landmarks each render sees are merged into the landmark's descriptor (a
 view-synthesis use of the map that the SplatLoc paper does not make).
 
-Off by default (:class:`NovelViewConfig`): measured, it stopped paying once PnP
-sampled the most similar matches first. The render is a z-buffered forward warp of
+On by default (:class:`NovelViewConfig`; ``splatloc-train --no-novel-views``
+turns it off): on the room and apartment viewpoint splits 268 -> 278 of 375 frames
+right, with every room bin up (README, "Decisions"). The render is a z-buffered
+forward warp of
 the keyframe's pixels, each splatted as a square as large as its magnification,
 with the disocclusion holes inpainted; a landmark next to a hole is not sampled.
 This is a simplification of rendering the Gaussian map (which needs its 15-minute
@@ -34,20 +36,18 @@ from .keyframes import visible_landmarks
 
 _UP = np.array([0.0, 0.0, 1.0])
 NOVEL_VIEW_YAWS = (35.0, -35.0)
-"""The measured setting (``splatloc-train --novel-views``): 35 degrees either side."""
+"""The measured setting, the default: 35 degrees either side."""
 
 
 @dataclass(frozen=True)
 class NovelViewConfig:
     """Which virtual views each keyframe is rendered from, and how they merge."""
 
-    yaw_deg: tuple[float, ...] = ()
+    yaw_deg: tuple[float, ...] = NOVEL_VIEW_YAWS
     """Orbits of the camera about the vertical through the point it looks at
-    (the median depth of the central ninth of the image); () skips the stage, the
-    default: with PROSAC and 6 retrieved keyframes ``NOVEL_VIEW_YAWS`` no longer
-    pays (README, "Decisions": room test split 98.0 -> 96.0 %, viewpoint split
-    60.7 -> 58.7 % at 5cm/5deg, 45.3 -> 48.0 % at 1cm/1deg). Under MAGSAC with 3
-    keyframes they had raised the viewpoint split from 46.0 to 50.7 %."""
+    (the median depth of the central ninth of the image); () skips the stage.
+    Tried and not kept (README, "Decisions"): pitch orbits of 25 degrees beside
+    these, and a camera moved halfway to the point with its focal length halved."""
     weight: float = 0.5
     """Weight of each virtual view's mean descriptor against the fused one (1)."""
     depth_tolerance: float = 0.05

@@ -96,8 +96,8 @@ class TrainConfig:
     what the official code uses at test time) or "learned" (the Gaussians' learned
     landmark score; needs ``gaussians``)."""
     novel_views: NovelViewConfig = dataclasses.field(default_factory=NovelViewConfig)
-    """Virtual views whose descriptors are merged into the landmarks' (the default,
-    an empty ``yaw_deg``, skips the stage)."""
+    """Virtual views whose descriptors are merged into the landmarks' (an empty
+    ``yaw_deg`` skips the stage)."""
     landmark_selection: str = "saliency"
     """"saliency": SplatLoc's greedy spread by saliency (Algorithm 1); "uniform": a
     seeded random subset of the candidates (the paper's ablation baseline)."""

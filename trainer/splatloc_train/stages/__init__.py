@@ -12,7 +12,7 @@ and returns the stage's record (with the ``files`` it wrote).
 4. ``gaussian_features`` — (with Gaussians) alpha-blended per-Gaussian latents.
 5. ``landmarks`` — saliency of the key points over the keyframes, greedy selection.
 6. ``keyframes`` — retrieval codebook, global descriptors, visible landmarks.
-7. ``novel_views`` — (opt-in) descriptors of virtual views merged into the landmarks'.
+7. ``novel_views`` — descriptors of virtual views merged into the landmarks'.
 """
 
 from types import ModuleType

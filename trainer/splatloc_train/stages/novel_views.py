@@ -1,6 +1,6 @@
-"""Stage ``novel_views`` (opt-in): each keyframe re-rendered from virtual cameras 35
-degrees to either side; descriptors the renders give the landmarks are merged into
-theirs (:mod:`splatloc_train.novel_views`)."""
+"""Stage ``novel_views`` (on by default): each keyframe re-rendered from virtual
+cameras 35 degrees to either side; descriptors the renders give the landmarks are
+merged into theirs (:mod:`splatloc_train.novel_views`)."""
 
 from __future__ import annotations
 
