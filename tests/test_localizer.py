@@ -268,6 +268,9 @@ def test_bad_camera_and_lifecycle(e2e_map, e2e_scene, tmp_path):
         Localizer.from_file(tmp_path / "junk.slmap")
     with pytest.raises(ValueError, match="min_inlier_ratio"):
         LocalizerOptions(min_inlier_ratio=2.0)
+    for polish in (-1.0, 4.0, float("nan")):  # 4: the RANSAC threshold itself
+        with pytest.raises(ValueError, match="guided_polish_px"):
+            LocalizerOptions(guided_polish_px=polish)
 
 
 def test_runtime_never_loads_torch(e2e_map, e2e_scene):

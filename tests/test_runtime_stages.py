@@ -173,6 +173,25 @@ def test_refine_from_a_nearby_pose_recovers_the_pose_and_its_inliers():
     assert not refine_pose(far, p2[:50], p3[:50], CAM, threshold_px=1.0).success
 
 
+def test_refine_polish_ignores_matches_a_few_pixels_off():
+    # exact matches, plus a quarter of "neighbour" matches 3 px off to one side
+    # (within the 4 px threshold): they pull the plain refinement, not the polish
+    p2, p3, T_cw, _ = synthetic_scene(outliers=0.0, noise_px=0.0, seed=6)
+    n = len(p2) // 4
+    p2 = np.vstack([p2, p2[:n] + [3.0, 0.0]])
+    p3 = np.vstack([p3, p3[:n]])
+    plain = refine_pose(T_cw, p2, p3, CAM, threshold_px=4.0)
+    polished = refine_pose(T_cw, p2, p3, CAM, threshold_px=4.0, polish_px=2.0)
+    assert pose_error(plain.cam_from_world, T_cw)[1] > 0.01
+    dt, dr = pose_error(polished.cam_from_world, T_cw)
+    assert dt < 1e-6 and dr < 1e-5
+    # inliers are still counted at the threshold: the neighbours stay in
+    assert polished.num_inliers == len(p2)
+    off = refine_pose(T_cw, p2, p3, CAM, threshold_px=4.0, polish_px=0.0)
+    assert off.num_inliers == plain.num_inliers
+    np.testing.assert_array_equal(off.cam_from_world, plain.cam_from_world)
+
+
 def test_pnp_fails_cleanly_on_garbage():
     rng = np.random.default_rng(3)
     res = estimate_pose(np.zeros((3, 2)), np.zeros((3, 3)), CAM)

@@ -110,6 +110,11 @@ class LocalizerOptions:
     around a wrong one finds matches consistent with it and gets it accepted (on
     the room's 150 test frames, refining from 12 inliers accepted 9 poses more than
     5 cm off instead of 2, at the same recall)."""
+    guided_polish_px: float = 2.0
+    """The guided pose's last refinement uses only the guided matches within this
+    many pixels (inliers still counted at ``ransac_threshold_px``; 0 disables,
+    :func:`.pnp.refine_pose`). Median error on the room test split 0.22 -> 0.18 cm,
+    the apartment's 0.54 -> 0.43 cm (README, Benchmarks, ``splatloc-bench``)."""
     min_inliers: int = AcceptConfig.min_inliers
     """Fewest PnP inliers to accept a pose (and to refine it by guided matching)."""
     min_inlier_ratio: float = AcceptConfig.min_inlier_ratio
@@ -230,6 +235,11 @@ class LocalizerOptions:
             )
         if not self.ransac_threshold_px > 0:
             raise ValueError("LocalizerOptions.ransac_threshold_px must be > 0")
+        if not 0 <= self.guided_polish_px < self.ransac_threshold_px:
+            raise ValueError(
+                "LocalizerOptions.guided_polish_px must be in [0, ransac_threshold_px)"
+                f" (0 disables), got {self.guided_polish_px}"
+            )
         if self.prosac_order not in ("margin", "similarity"):
             raise ValueError(
                 "LocalizerOptions.prosac_order must be 'margin' or 'similarity', "
@@ -985,7 +995,10 @@ class Localizer:
         support = len(np.unique(li[pnp.inlier_mask]))
         if len(gq) < max(4, support):
             return pnp, qi, li
-        second = refine_pose(T, kp[gq], self._xyz[ids[gl]], cam, self._pnp.threshold_px)
+        second = refine_pose(
+            T, kp[gq], self._xyz[ids[gl]], cam, self._pnp.threshold_px,
+            polish_px=o.guided_polish_px,
+        )  # fmt: skip
         # guided matches are one-to-one: their inliers are distinct landmarks
         if second.success and second.num_inliers > support:
             return second, gq, gl

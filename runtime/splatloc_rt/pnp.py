@@ -156,20 +156,37 @@ def refine_pose(
     points3d: np.ndarray,
     camera: Camera,
     threshold_px: float,
+    polish_px: float = 0.0,
 ) -> PnPResult:
     """Levenberg-Marquardt from a known pose on the matches it explains within
     ``threshold_px``, inliers re-selected: for matches made around that pose's own
     projections (guided re-matching), where RANSAC from scratch would only find the
-    same pose again, at several times the cost."""
+    same pose again, at several times the cost. With ``polish_px`` (0 < polish_px
+    < threshold_px), a last step refines on the matches within ``polish_px`` only
+    and counts the inliers at ``threshold_px`` again: such matches include keypoints
+    of neighbouring landmarks, 2-4 px off, that pull the pose."""
     p2, p3 = _correspondences(points2d, points3d)
     T = np.asarray(cam_from_world, dtype=np.float64)
     mask = reprojection_errors(T, p2, p3, camera) < threshold_px
     if mask.sum() < 4:
         return _failure(len(p2))
     rvec, _ = cv2.Rodrigues(T[:3, :3])
-    return _refined(
+    res = _refined(
         rvec, T[:3, 3].reshape(3, 1).copy(), mask, p2, p3, camera, threshold_px
     )
+    if not (res.success and 0 < polish_px < threshold_px):
+        return res
+    T = res.cam_from_world
+    close = reprojection_errors(T, p2, p3, camera) < polish_px
+    if close.sum() < 4:
+        return res
+    rvec, _ = cv2.Rodrigues(T[:3, :3])
+    rvec, tvec = cv2.solvePnPRefineLM(
+        p3[close], p2[close], camera.K, None, rvec, T[:3, 3].reshape(3, 1).copy()
+    )
+    T, err = _pose_and_errors(rvec, tvec, p2, p3, camera)
+    polished = _final(T, err, err < threshold_px, threshold_px)
+    return polished if polished.success else res
 
 
 def _refined(rvec, tvec, mask, p2, p3, camera, threshold_px) -> PnPResult:
