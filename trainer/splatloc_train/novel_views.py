@@ -9,11 +9,11 @@ landmarks each render sees are merged into the landmark's descriptor (a
 view-synthesis use of the map that the SplatLoc paper does not make).
 
 On by default (:class:`NovelViewConfig`; ``splatloc-train --no-novel-views``
-turns it off): on the room and apartment viewpoint splits 268 -> 278 of 375 frames
-right, with every room bin up (README, "Decisions"). The render is a z-buffered
-forward warp of
-the keyframe's pixels, each splatted as a square as large as its magnification,
-with the disocclusion holes inpainted; a landmark next to a hole is not sampled.
+turns it off): on the room and apartment viewpoint splits 270 -> 282 of 375 frames
+right, wrong poses 4 -> 6 (README, "Decisions"). The render is a z-buffered
+forward warp of the keyframe's pixels, each splatted as a square as large as its
+magnification, with the disocclusion holes inpainted; a landmark next to a hole is
+not sampled.
 This is a simplification of rendering the Gaussian map (which needs its 15-minute
 training): it cannot fill what the keyframe did not see, and a warp of one keyframe
 cannot add detail it did not resolve.
