@@ -181,25 +181,28 @@ def refine_pose(
     if close.sum() < 4:
         return res
     rvec, _ = cv2.Rodrigues(T[:3, :3])
-    rvec, tvec = cv2.solvePnPRefineLM(
-        p3[close], p2[close], camera.K, None, rvec, T[:3, 3].reshape(3, 1).copy()
-    )
-    T, err = _pose_and_errors(rvec, tvec, p2, p3, camera)
+    _, _, T, err = _lm_step(rvec, T[:3, 3].reshape(3, 1).copy(), close, p2, p3, camera)
     polished = _final(T, err, err < threshold_px, threshold_px)
     return polished if polished.success else res
 
 
 def _refined(rvec, tvec, mask, p2, p3, camera, threshold_px) -> PnPResult:
     """Refine on ``mask``, re-select the inliers with the better pose, refine."""
-    K = camera.K
     for _ in range(2):
-        rvec, tvec = cv2.solvePnPRefineLM(p3[mask], p2[mask], K, None, rvec, tvec)
-        T, err = _pose_and_errors(rvec, tvec, p2, p3, camera)
+        rvec, tvec, T, err = _lm_step(rvec, tvec, mask, p2, p3, camera)
         new = err < threshold_px
         if new.sum() < 4:
             break
         mask = new
     return _final(T, err, mask, threshold_px)
+
+
+def _lm_step(rvec, tvec, mask, p2, p3, camera):
+    """One Levenberg-Marquardt refinement on ``mask``: (rvec, tvec, pose, errors of
+    every correspondence)."""
+    rvec, tvec = cv2.solvePnPRefineLM(p3[mask], p2[mask], camera.K, None, rvec, tvec)
+    T, err = _pose_and_errors(rvec, tvec, p2, p3, camera)
+    return rvec, tvec, T, err
 
 
 def _final(T, err, mask, threshold_px) -> PnPResult:
