@@ -22,6 +22,7 @@ from splatloc_rt.accept import (
     KeyframeIndex,
     assess,
     confidence_of,
+    exposure_reason,
 )
 from splatloc_rt.camera import Camera
 from splatloc_rt.geometry import invert_pose, make_pose
@@ -222,10 +223,55 @@ def test_perturbations_are_what_they_say():
     assert np.ptp(perturb(img, "blank", rng)) == 0
     assert perturb(img, "noise", rng).std() > 50
     assert perturb(img, "blur", rng).std() < img.std() / 3
-    assert perturb(img, "underexposed", rng).max() <= 11
+    assert perturb(img, "underexposed", rng).max() <= 13
     assert (perturb(img, "overexposed", rng) == 255).mean() > 0.7
     with pytest.raises(ValueError, match="kind must be one of"):
         perturb(img, "sepia", rng)
+
+
+def test_synthetic_queries_beyond_the_split_are_new_frames_not_copies(e2e_scene):
+    seq = e2e_scene.test
+    n = 2 * len(seq)  # every source frame used twice
+    items = [it for it in must_reject_items(seq, [], n) if it["kind"] != "blank"]
+    assert len({it["name"] for it in items}) == len(items)
+    for kind in ("noise", "blur", "overexposed", "underexposed"):
+        a, b = [it for it in items if it["kind"] == kind][:2]  # one source frame
+        assert a["name"].split("/")[-1] == b["name"].split("/")[-1]
+        assert not np.array_equal(a["load"](), b["load"]()), kind
+        assert np.array_equal(a["load"](), a["load"]()), kind  # same on each load
+
+
+def test_exposure_reason_names_the_clipping_and_its_share():
+    rng = np.random.default_rng(0)
+    img = rng.integers(1, 255, (48, 64, 3), dtype=np.uint8)  # nothing clipped
+    assert exposure_reason(img, 0.85) == ""
+    bright = np.clip(img.astype(np.float32) * 8, 0, 255).astype(np.uint8)
+    assert exposure_reason(bright, 0.85).startswith("over-exposed: 9")
+    assert exposure_reason(bright, 1.0) == ""  # 1 disables
+    dark = img.copy()
+    dark[:40] = 0
+    assert exposure_reason(dark, 0.8).startswith("under-exposed: 83 %")
+    assert exposure_reason(dark[..., 0], 0.8).startswith("under-exposed")  # gray
+    one_channel = img.copy()
+    one_channel[..., 1] = 255  # a channel at 255 is clipped, whatever the others
+    assert "100 % of the pixels" in exposure_reason(one_channel, 0.85)
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="max_clipped_fraction must be in"):
+            AcceptConfig(max_clipped_fraction=bad)
+        with pytest.raises(ValueError, match="max_clipped_fraction must be in"):
+            LocalizerOptions(max_clipped_fraction=bad)
+
+
+def test_over_exposed_frames_are_rejected_before_extraction(loc, e2e_scene):
+    seq = e2e_scene.test
+    img = np.clip(seq[0].rgb.astype(np.float32) * 8, 0, 255).astype(np.uint8)
+    for res in (
+        loc.localize(img, seq.camera),
+        loc.localize_for_video(img, seq.camera, 1e9),
+    ):
+        assert not res.success and res.reason.startswith("over-exposed"), res.reason
+        assert "extract" not in res.timings_ms and res.timings_ms["total"] > 0
+    assert loc.localize(seq[0].rgb, seq.camera).success  # the frame itself is fine
 
 
 def test_fit_weights_separates_labels():

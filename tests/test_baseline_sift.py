@@ -159,6 +159,13 @@ def test_blank_and_noise_images_fail_with_a_reason(tiny, loc):
         assert "total" in res.timings_ms
 
 
+def test_over_exposed_frames_get_the_localizers_reason(tiny, loc):
+    img = np.clip(tiny.test[0].rgb.astype(np.float32) * 8, 0, 255).astype(np.uint8)
+    res = loc.localize(img, tiny.test.camera)
+    assert not res.success and res.reason.startswith("over-exposed: ")
+    assert "extract" not in res.timings_ms
+
+
 def test_bad_input_is_explained(tiny, loc, sift_map):
     cam = tiny.train.camera
     f = tiny.train[0]

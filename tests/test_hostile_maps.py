@@ -36,7 +36,11 @@ from splatloc_rt.localizer import Localizer, LocalizerOptions
 from splatloc_rt.mapfile import MapFile, MapFormatError, Scene
 from splatloc_rt.schema import sections
 
-OPTIONS = LocalizerOptions(descriptors="decoder", decoder_cache_size=100)
+# The hostile graphs key their output on all-white / all-black frames: the exposure
+# gate (max_clipped_fraction) would reject those before the graph runs.
+OPTIONS = LocalizerOptions(
+    descriptors="decoder", decoder_cache_size=100, max_clipped_fraction=1.0
+)
 
 
 def _edited(graph: bytes, edit) -> bytes:
@@ -364,7 +368,7 @@ def test_truncating_or_rewriting_the_file_under_an_open_localizer_is_harmless(tm
         sys.path.insert(0, {os.path.dirname(__file__)!r})
         from hostile_synth import CAMERA, WHITE
         from splatloc_rt.localizer import Localizer, LocalizerOptions
-        opts = LocalizerOptions(descriptors="decoder")
+        opts = LocalizerOptions(descriptors="decoder", max_clipped_fraction=1.0)
         loc = Localizer.from_file({str(path)!r}, opts)
         os.truncate({str(path)!r}, 0)
         assert loc.localize(WHITE, CAMERA).success

@@ -7,8 +7,11 @@ Definitions are fixed here, before any number is looked at:
   intervals; recall = correct accepted / all queries (nothing is dropped);
 - *must-reject* queries: the test split of another place (``splatloc-eval
   --must-reject DATA``) and frames made from the evaluated split (``--reject-synthetic
-  N``): blank (one flat grey), noise (uniform random pixels), blur (Gaussian, sigma 20
-  px), over-exposed (x6, clipped) and under-exposed (x0.04, 8-bit quantized). On
+  N``): blank (one flat grey), noise (uniform random pixels), blur (Gaussian, sigma
+  15-25 px), over-exposed (x4-x8, clipped) and under-exposed (x0.03-0.05, 8-bit
+  quantized), each strength drawn per frame, so that N above the split's length gives
+  new queries, not copies (until this round they were fixed, sigma 20, x6, x0.04, and
+  the quick demo's 20-frame split counted each over-exposed frame twice). On
   another place, blank and noise frames every accepted pose is wrong, whatever its
   error. Blur and exposure keep the source frame's content, so there an accepted
   pose is wrong only when it is more than 5 cm / 5 deg off the source frame's ground
@@ -50,7 +53,8 @@ THRESHOLDS = np.round(np.linspace(0.0, 1.0, 41), 4)
 
 
 def perturb(rgb: np.ndarray, kind: str, rng: np.random.Generator) -> np.ndarray:
-    """One must-reject frame of ``kind`` from an RGB uint8 frame."""
+    """One must-reject frame of ``kind`` from an RGB uint8 frame, its grey level,
+    noise or strength drawn from ``rng``."""
     import cv2
 
     h, w = rgb.shape[:2]
@@ -59,11 +63,13 @@ def perturb(rgb: np.ndarray, kind: str, rng: np.random.Generator) -> np.ndarray:
     if kind == "noise":
         return rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
     if kind == "blur":
-        return cv2.GaussianBlur(rgb, (0, 0), 20.0)
+        return cv2.GaussianBlur(rgb, (0, 0), rng.uniform(15.0, 25.0))
     if kind == "overexposed":
-        return np.clip(rgb.astype(np.float32) * 6.0, 0, 255).astype(np.uint8)
+        gain = rng.uniform(4.0, 8.0)
+        return np.clip(rgb.astype(np.float32) * gain, 0, 255).astype(np.uint8)
     if kind == "underexposed":
-        return np.round(rgb.astype(np.float32) * 0.04).astype(np.uint8)
+        gain = rng.uniform(0.03, 0.05)
+        return np.round(rgb.astype(np.float32) * gain).astype(np.uint8)
     raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
 
 
@@ -91,16 +97,15 @@ def must_reject_items(seq, reject_seqs, n_synthetic: int, seed: int = 0) -> list
         for k, kind in enumerate(KINDS):
             src = np.linspace(0, len(seq) - 1, n_synthetic).round().astype(int)
             for j, i in enumerate(src):
-                rng = np.random.default_rng([seed, k, j])
                 items.append(
                     {
-                        "name": f"{kind}/{seq.names[i]}",
+                        "name": f"{kind}/{j}/{seq.names[i]}",
                         "kind": kind,
                         "camera": seq.camera,
                         "T_wc": None if kind in CONTENTLESS else seq.T_wc[i],
-                        "load": (
-                            lambda i=i, kind=kind, rng=rng: perturb(
-                                seq[i].rgb, kind, rng
+                        "load": (  # the same frame on every load
+                            lambda i=i, kind=kind, key=(seed, k, j): perturb(
+                                seq[i].rgb, kind, np.random.default_rng(key)
                             )
                         ),
                     }

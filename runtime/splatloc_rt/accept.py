@@ -6,6 +6,9 @@ matches and the map's keyframes, it measures evidence that does not follow from 
 inlier count alone and returns a reason (empty: accept), a ``confidence`` in [0, 1]
 and an ``ambiguous`` flag:
 
+- **exposure** (:func:`exposure_reason`, before any matching): a frame with more than
+  ``max_clipped_fraction`` of its pixels clipped keeps its texture only in a few
+  patches, whose keypoints sit on the clip boundaries;
 - **floor** (today's rules, :func:`splatloc_rt.pnp.rejection_reason`): >= 30 inliers,
   inlier ratio >= 0.1, mean reprojection error <= 2.5 px;
 - **coverage**: share of the cells of an 8 x 6 image grid that hold an inlier (a wrong
@@ -110,6 +113,13 @@ class AcceptConfig:
     optimisation (``PnPOptions.local_optimization``), half of its time: on the
     room's test and viewpoint splits every accept/reject, pose and inlier count
     stayed the same, confidences moved by at most 0.024."""
+    max_clipped_fraction: float = 0.85
+    """Largest share of clipped pixels (a channel at 255, or all three at 0) a frame
+    may have (:func:`exposure_reason`; 1 disables). Tiny demo map (320x240), test
+    frames x2 / x3 / x4 / x6 brighter: 49 / 80 / 92 / 93 % clipped, median error
+    0.5 / 1.0 / 2.4 / 5.0 cm, 0 / 0 / 1 / 10 of 20 accepted poses beyond 5 cm, all
+    with confidence 0.6-0.9. No test or viewpoint frame of the room and apartment
+    presets has more than 13 % (README, "Rejection")."""
     grid: tuple[int, int] = (8, 6)
     """Cells (columns, rows) of the coverage grid."""
     nearest_keyframes: int = 3
@@ -132,6 +142,8 @@ class AcceptConfig:
         for name in ("min_inlier_ratio", "min_confidence"):
             if not 0 <= getattr(self, name) <= 1:
                 raise bad(name, "in [0, 1]")
+        if not 0 < self.max_clipped_fraction <= 1:
+            raise bad("max_clipped_fraction", "in (0, 1] (1 disables)")
         for name in (
             "max_reprojection_error_px",
             "ambiguity_ratio",
@@ -197,6 +209,30 @@ class Assessment:
     """A far-away second pose has comparable support (twin places)."""
     evidence: dict[str, float]
     """:data:`FEATURES` plus ``second_inliers``, ``second_distance_m``."""
+
+
+def clipped_fractions(image: np.ndarray) -> tuple[float, float]:
+    """(share of pixels with a channel at 255, share with every channel at 0) of a
+    uint8 RGB or gray image, counted on every 4th pixel of every 4th row."""
+    peak = image[::4, ::4]
+    peak = peak if peak.ndim == 2 else peak.max(axis=2)
+    return float((peak == 255).mean()), float((peak == 0).mean())
+
+
+def exposure_reason(image: np.ndarray, max_clipped_fraction: float) -> str:
+    """Why ``image`` is too clipped to localize (:func:`clipped_fractions` over
+    ``max_clipped_fraction``), or "" when it is not."""
+    if max_clipped_fraction >= 1:
+        return ""
+    bright, dark = clipped_fractions(image)
+    if bright + dark <= max_clipped_fraction:
+        return ""
+    what = "over-exposed" if bright >= dark else "under-exposed"
+    return (
+        f"{what}: {100 * (bright + dark):.0f} % of the pixels are clipped "
+        f"(max_clipped_fraction {max_clipped_fraction:g}); too little texture is "
+        "left to place the view: let the camera's exposure settle"
+    )
 
 
 def _coverage(uv: np.ndarray, camera: Camera, grid: tuple[int, int]) -> float:

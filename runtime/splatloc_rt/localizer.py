@@ -36,6 +36,7 @@ from .accept import (
     Assessment,
     KeyframeIndex,
     assess,
+    exposure_reason,
 )
 from .camera import Camera
 from .cull import in_frustum, limit, visible_from_keyframes
@@ -141,6 +142,9 @@ class LocalizerOptions:
     one extraction, paid only by frames the first attempt rejects; flat (blank)
     frames are not retried, nor video frames localized from a prior; with
     ``latency_budget_ms`` set, no warp starts once the frame has spent it."""
+    max_clipped_fraction: float = AcceptConfig.max_clipped_fraction
+    """Frames with more of their pixels clipped (over- or under-exposed) are
+    rejected before extraction, with the reason (1 disables; ``AcceptConfig``)."""
     min_confidence: float = AcceptConfig.min_confidence
     """Smallest ``LocalizeResult.confidence`` accepted (0: only the three rules above
     and the ambiguity test); see :mod:`splatloc_rt.accept`."""
@@ -227,6 +231,11 @@ class LocalizerOptions:
         if not 0 <= self.min_confidence <= 1:
             raise ValueError(
                 "LocalizerOptions.min_confidence must be in [0, 1] (0: rules only)"
+            )
+        if not 0 < self.max_clipped_fraction <= 1:
+            raise ValueError(
+                "LocalizerOptions.max_clipped_fraction must be in (0, 1] (1 disables)"
+                f", got {self.max_clipped_fraction!r}"
             )
         if not (math.isfinite(self.ambiguity_ratio) and self.ambiguity_ratio > 0):
             raise ValueError(
@@ -496,6 +505,7 @@ class Localizer:
             max_reprojection_error_px=o.max_reprojection_error_px,
             min_confidence=o.min_confidence,
             ambiguity_ratio=o.ambiguity_ratio,
+            max_clipped_fraction=o.max_clipped_fraction,
             weights=EXTRACTOR_WEIGHTS.get(ex.model_name, DEFAULT_WEIGHTS),
         )
         kf = map_file.keyframes
@@ -563,7 +573,10 @@ class Localizer:
     def localize(self, image: np.ndarray, camera: Camera) -> LocalizeResult:
         """Localize one frame from scratch (retrieval, no prior)."""
         with self._lock:
-            return self._released(self._run(image, camera, prior=None))
+            self._check_open()
+            image, camera = self._prepare(image, camera)
+            res = self._too_clipped(image) or self._run(image, camera, prior=None)
+            return self._released(res)
 
     def localize_for_video(
         self, image: np.ndarray, camera: Camera, timestamp_ms: float
@@ -611,6 +624,8 @@ class Localizer:
         ):
             prior = self._prior[0]
         image, camera = self._prepare(image, camera)
+        if (clipped := self._too_clipped(image)) is not None:
+            return clipped  # the tracks wait for the exposure to settle
         o, t, w = self.options, self._tracks, self._witness
         if prior is None:
             t = w = None
@@ -747,12 +762,21 @@ class Localizer:
         """PnP settings of the first pose under the budget."""
         return self._lean_pnp if self._lean else self._pnp
 
+    def _too_clipped(self, image: np.ndarray) -> LocalizeResult | None:
+        """The rejection of a frame too clipped to localize (timed as "accept"),
+        or None (:func:`.accept.exposure_reason`)."""
+        t = time.perf_counter()
+        reason = exposure_reason(image, self.options.max_clipped_fraction)
+        if not reason:
+            return None
+        ms = 1e3 * (time.perf_counter() - t)
+        return _failed(reason, {}, timings_ms={"accept": ms, "total": ms})
+
     def _run(
-        self, image: np.ndarray, camera: Camera, prior: np.ndarray | None
+        self, image: np.ndarray, cam: Camera, prior: np.ndarray | None
     ) -> LocalizeResult:
-        self._check_open()
+        """Localize a prepared frame (:meth:`_prepare`)."""
         timer = _Timer()
-        image, cam = self._prepare(image, camera)
         res = self._attempt(image, cam, prior, timer, 0.0)
         self._attempt_ms.append(timer.total()["total"])
         if not res.success and prior is None and not _flat(image):

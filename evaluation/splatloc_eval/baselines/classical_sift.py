@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from splatloc_rt.accept import AcceptConfig, KeyframeIndex, assess
+from splatloc_rt.accept import AcceptConfig, KeyframeIndex, assess, exposure_reason
 from splatloc_rt.camera import Camera
 from splatloc_rt.localizer import LocalizeResult, LocalizerOptions
 from splatloc_rt.match import match_descriptors
@@ -81,6 +81,8 @@ class SiftMapConfig:
     """Smallest confidence accepted (:mod:`splatloc_rt.accept`)."""
     ambiguity_ratio: float = LocalizerOptions.ambiguity_ratio
     """Second-hypothesis support share that makes a frame ambiguous."""
+    max_clipped_fraction: float = LocalizerOptions.max_clipped_fraction
+    """Frames with more clipped pixels are rejected before extraction."""
     threads: int = 2
     """OpenCV threads (SIFT and PnP)."""
     seed: int = 0
@@ -117,6 +119,7 @@ class SiftMapConfig:
             max_reprojection_error_px=self.max_reprojection_error_px,
             min_confidence=self.min_confidence,
             ambiguity_ratio=self.ambiguity_ratio,
+            max_clipped_fraction=self.max_clipped_fraction,
         )
 
     def pnp_options(self) -> PnPOptions:
@@ -360,6 +363,9 @@ class SiftLocalizer:
             )
 
         t = t0
+        if reason := exposure_reason(image, cfg.max_clipped_fraction):
+            t = lap("accept", t)
+            return result(False, reason=reason)
         uv, raw = detect_sift(image, cfg.query_features)
         desc = root_sift(raw)
         t = lap("extract", t)
