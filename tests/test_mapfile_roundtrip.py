@@ -144,6 +144,51 @@ def test_round_trip_with_one_descriptor_kind(small, which):
     assert present in m.section_sizes and absent not in m.section_sizes
 
 
+def _with_views(c, ids):
+    rng = np.random.default_rng(3)
+    v = rng.standard_normal((len(ids), c.descriptors.shape[1])).astype(np.float32)
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return dataclasses.replace(
+        c, view_descriptors=v, view_landmark_ids=np.asarray(ids, np.uint32)
+    )
+
+
+@pytest.mark.parametrize("precision", ["fp16", "int8", "fp32"])
+def test_view_descriptors_round_trip_at_the_baked_precision(small, precision):
+    c = _with_views(small, [0, 0, 7, 199])  # landmark 0 has two
+    m = MapFile.from_bytes(pack_map(c, PackOptions(precision)))
+    v = m.view_descriptors
+    want = quantize_descriptors(c.view_descriptors, precision)
+    assert v.precision == precision
+    assert v.values.shape == (4, small.descriptors.shape[1])
+    np.testing.assert_array_equal(v.landmark_ids, [0, 0, 7, 199])
+    np.testing.assert_array_equal(v.decode(), want.decode())
+    assert m.descriptors.landmark_ids is None
+    assert MapFile.from_bytes(pack_map(small)).view_descriptors is None  # optional
+
+
+@pytest.mark.parametrize(
+    ("ids", "views", "message"),
+    [
+        ([0, 200], None, "landmark id 200 but the map has 200"),
+        ([7, 3], None, "landmark_ids must be ascending"),
+        ([1, 2], np.ones((2, 8), np.float32), "view_descriptors have D=8"),
+        ([1, 2, 3], None, r"landmark_ids must have shape \(2\), got \(3,\)"),
+    ],
+)
+def test_bad_view_descriptors_are_refused_naming_them(small, ids, views, message):
+    c = _with_views(small, [1, 2])
+    c = dataclasses.replace(
+        c,
+        view_landmark_ids=np.asarray(ids, np.uint32),
+        view_descriptors=c.view_descriptors if views is None else views,
+    )
+    with pytest.raises(ValueError, match=message):
+        pack_map(c)
+    with pytest.raises(ValueError, match="go together"):
+        pack_map(dataclasses.replace(small, view_landmark_ids=np.array([1], np.uint32)))
+
+
 def test_pack_is_deterministic_and_layout_is_documented(small):
     data = pack_map(small)
     assert data == pack_map(small)
@@ -299,8 +344,8 @@ def test_reader_names_the_corrupted_section(small):
 
 
 def test_reader_refuses_a_map_for_a_newer_reader(small):
-    data = assemble(encode_sections(small), min_reader_version="1.1.0")
-    with pytest.raises(MapFormatError, match=r"needs reader version >= 1\.1\.0"):
+    data = assemble(encode_sections(small), min_reader_version="1.2.0")
+    with pytest.raises(MapFormatError, match=r"needs reader version >= 1\.2\.0"):
         MapFile.from_bytes(data)
     newer_minor = assemble(encode_sections(small), schema_version="1.4.2")
     assert MapFile.from_bytes(newer_minor).schema_version == "1.4.2"

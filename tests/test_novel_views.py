@@ -9,6 +9,7 @@ import torch
 from splatloc_rt.camera import Camera
 from splatloc_rt.geometry import look_at
 from splatloc_train.novel_views import (
+    CLOSE_UPS,
     NOVEL_VIEW_YAWS,
     NovelViewConfig,
     forward_warp,
@@ -51,20 +52,25 @@ def test_warp_twice_as_close_magnifies_without_holes():
 def test_virtual_poses_orbit_the_looked_at_point():
     T = look_at(np.array([0.0, 0.0, 1.5]), np.array([0.0, 3.0, 1.5]), UP)
     depth = np.full((60, 80), 3.0, np.float32)
-    poses = virtual_poses(T, depth, NovelViewConfig(yaw_deg=(35.0, -35.0)))
+    cfg = NovelViewConfig(yaw_deg=(35.0, -35.0), close_ups=(0.5,))
+    *orbits, close = virtual_poses(T, depth, cfg)
     target = np.array([0.0, 3.0, 1.5])
-    for P in poses:
+    for P in orbits:
         assert np.linalg.norm(P[:3, 3] - target) == pytest.approx(3.0)
         ray = (target - P[:3, 3]) / 3.0
         assert ray @ P[:3, 2] == pytest.approx(1.0)  # the point stays centred
         assert np.degrees(np.arccos(ray @ T[:3, 2])) == pytest.approx(35.0)
+    # the close-up: halfway along the keyframe's own line of sight
+    np.testing.assert_allclose(close[:3, 3], [0.0, 1.5, 1.5], atol=1e-12)
+    np.testing.assert_allclose(close[:3, :3], T[:3, :3], atol=1e-12)
     blank = np.zeros((60, 80), np.float32)
-    on = NovelViewConfig(yaw_deg=NOVEL_VIEW_YAWS)
-    assert virtual_poses(T, blank, on) == [None, None]
+    on = NovelViewConfig()
+    assert on.yaw_deg == NOVEL_VIEW_YAWS and on.close_ups == CLOSE_UPS  # defaults
+    assert virtual_poses(T, blank, on) == [None, None, None]
     down = look_at(np.array([0.0, 0.0, 1.5]), np.array([0.0, 0.0, 0.0]), [0, 1, 0])
-    assert virtual_poses(down, depth, on) == [None, None]
-    assert NovelViewConfig().yaw_deg == NOVEL_VIEW_YAWS  # on by default
-    assert virtual_poses(T, depth, NovelViewConfig(yaw_deg=())) == []  # off
+    assert virtual_poses(down, depth, on)[:2] == [None, None]
+    off = NovelViewConfig(yaw_deg=(), close_ups=())
+    assert virtual_poses(T, depth, off) == [] and off.views == ()
 
 
 def test_merge_keeps_unseen_landmarks_and_unit_norm():
@@ -79,16 +85,26 @@ def test_merge_keeps_unseen_landmarks_and_unit_norm():
         NovelViewConfig(yaw_deg=(95.0,))
     with pytest.raises(ValueError, match="weight"):
         NovelViewConfig(weight=0.0)
+    for bad in ((1.0,), (0.0,), (float("nan"),)):
+        with pytest.raises(ValueError, match="close_ups must be distance shares"):
+            NovelViewConfig(close_ups=bad)
 
 
-def test_warped_view_descriptors_approach_the_real_view():
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        NovelViewConfig(yaw_deg=(30.0,), close_ups=()),
+        NovelViewConfig(yaw_deg=(), close_ups=(0.5,)),  # twice as close
+    ],
+    ids=["orbit", "close-up"],
+)
+def test_warped_view_descriptors_approach_the_real_view(cfg):
     from splatloc_train.features.aliked import Aliked
 
     synth = build("tiny", 0, with_coverage=False)
     train = synth.splits["train"]
     cam = train.camera
     f = train[10]
-    cfg = NovelViewConfig(yaw_deg=(30.0,))
     (T_v,) = virtual_poses(f.T_wc, f.depth, cfg)
     s = synth.scene
     real = cast(
@@ -97,7 +113,7 @@ def test_warped_view_descriptors_approach_the_real_view():
     )  # fmt: skip
     # points the keyframe sees on a grid, kept where the real view sees them too
     _, idx = cam.backproject_depth(f.depth)
-    pick = idx[:: max(1, len(idx) // 400)]
+    pick = idx[:: max(1, len(idx) // 1600)]
     v, u = np.divmod(pick, cam.width)
     xyz = cam.backproject(np.c_[u, v].astype(float), f.depth.ravel()[pick])
     xyz = xyz @ f.T_wc[:3, :3].T + f.T_wc[:3, 3]

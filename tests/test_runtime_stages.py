@@ -95,6 +95,28 @@ def test_matching_degenerate_inputs():
         match_descriptors(np.zeros((2, 8)), np.zeros((2, 7)))
 
 
+def test_view_descriptors_match_a_landmark_by_its_most_similar_descriptor():
+    from splatloc_rt.decode import view_layers
+
+    e = np.eye(4, dtype=np.float32)
+    landmarks = e[:3]  # landmark j's own descriptor: axis j
+    close = np.zeros((3, 4), np.float32)
+    close[1] = e[3]  # landmark 1 also looks like axis 3 from close up
+    query = unit(np.array([[0.1, 0.0, 0.0, 1.0], [0.0, 0.0, 1.0, 0.0]], np.float32))
+    plain = match_descriptors(query, landmarks, min_similarity=0.5)
+    assert plain.query.tolist() == [1]  # the close-up query matches nothing
+    m = match_descriptors(query, landmarks, min_similarity=0.5, views=[close])
+    assert (m.query.tolist(), m.landmark.tolist()) == ([0, 1], [1, 2])
+    assert m.similarity[0] == pytest.approx(query[0, 3])  # the view's similarity
+    assert m.margin[0] == pytest.approx(query[0, 3] - query[0, 0])  # vs landmark 0
+    with pytest.raises(ValueError, match="views must be"):
+        match_descriptors(query, landmarks, views=[close[:2]])
+    # rows of the map's view section -> one layer per extra descriptor of a landmark
+    layers = view_layers(np.array([0, 0, 2]), 4)
+    np.testing.assert_array_equal(layers, [[0, -1, 2, -1], [1, -1, -1, -1]])
+    assert view_layers(np.zeros(0, np.uint32), 4).shape == (0, 4)
+
+
 def synthetic_scene(n=300, outliers=0.5, noise_px=0.5, seed=2):
     rng = np.random.default_rng(seed)
     T_wc = look_at([0.3, -0.2, 1.4], [3, 0.5, 1.0], up=[0, 0, 1])

@@ -175,6 +175,7 @@ def step_export(out: Path, spaces: dict[str, Path], variants) -> dict[str, Path]
                     descriptors=v.descriptors,
                     precision=v.precision,
                     baked_from=v.baked_from,
+                    close_ups=v.close_ups,
                 ),
             )
         maps[v.name] = path

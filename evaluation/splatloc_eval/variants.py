@@ -35,8 +35,10 @@ class Variant:
     landmark_score: str = "spawn"
     """``Sig`` of the saliency: the spawn pixel's score or the learned one."""
     novel_views: bool = True
-    """Merge descriptors of virtual views into the landmarks' (stage novel_views,
-    the default)."""
+    """Descriptors of virtual views: orbits merged into the landmarks', close-ups
+    beside them (stage novel_views, the default)."""
+    close_ups: bool = True
+    """Export the close-up descriptors (map section view_descriptors)."""
     options: tuple[str, ...] = ()
     """``NAME=VALUE`` LocalizerOptions of the row's evaluation (the runtime only:
     the workspace and the map do not depend on them)."""
@@ -55,7 +57,8 @@ class Variant:
     @property
     def map_key(self) -> str:
         """Name of the row's map file: its workspace and every export choice."""
-        return f"{self.ws_key}_{self.descriptors}_{self.precision}_{self.baked_from}"
+        key = f"{self.ws_key}_{self.descriptors}_{self.precision}_{self.baked_from}"
+        return key if self.close_ups else key + "_no-close-ups"
 
 
 ALL = 10**9
@@ -63,9 +66,15 @@ ALL = 10**9
 VARIANTS_FULL = (
     Variant("SplatLoc-rt (ours)", "saliency landmarks, fused descriptors, fp16"),
     Variant(
+        "ours, no close-ups",
+        "as ours, the map without its close-up descriptors (the keyframes "
+        "re-rendered twice as close; splatloc-export --no-close-ups)",
+        close_ups=False,
+    ),
+    Variant(
         "ours, no novel views",
         "as ours, without the descriptors of the keyframes re-rendered 35° to "
-        "either side (splatloc-train --no-novel-views)",
+        "either side and twice as close (splatloc-train --no-novel-views)",
         novel_views=False,
     ),
     Variant("ours, int8", "as ours, descriptors int8 + scale", precision="int8"),
@@ -159,6 +168,7 @@ VARIANTS_QUICK = tuple(
     if v.name
     in (
         "SplatLoc-rt (ours)",
+        "ours, no close-ups",
         "ours, no novel views",
         "ours, XFeat edge",
         "stored descriptors",
@@ -178,7 +188,7 @@ VIDEO_ROWS = {
 and options they use, description)."""
 BENCH_ROWS = ("ours, XFeat edge",)
 """Rows benchmarked beside the main map (``splatloc-bench --sift``)."""
-VIEWPOINT_ROWS = ("SplatLoc-rt (ours)", "ours, no novel views")
+VIEWPOINT_ROWS = ("SplatLoc-rt (ours)", "ours, no close-ups", "ours, no novel views")
 """Rows also evaluated on the viewpoint split (beside the SIFT baseline)."""
 VIEWPOINT_ABLATIONS = {
     "ours, no zoom": ("query_warps=90:1,-90:1,45:1,-45:1",),
@@ -212,5 +222,6 @@ def train_config(preset: str, v: Variant | None = None):
             landmark_score=v.landmark_score,
         )
         if not v.novel_views:
-            cfg = dataclasses.replace(cfg, novel_views=NovelViewConfig(yaw_deg=()))
+            off = NovelViewConfig(yaw_deg=(), close_ups=())
+            cfg = dataclasses.replace(cfg, novel_views=off)
     return cfg

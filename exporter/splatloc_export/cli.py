@@ -95,6 +95,12 @@ def main(argv: list[str] | None = None) -> int:
         "each landmark's key Gaussian, or rendered at its spawning keyframe)",
     )
     p.add_argument(
+        "--no-close-ups",
+        action="store_true",
+        help="leave out the workspace's close-up descriptors (map section "
+        "view_descriptors: a smaller map that localizes worse from close up)",
+    )
+    p.add_argument(
         "--extractor-size",
         type=_size,
         default=None,
@@ -130,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
             descriptors=a.descriptors,
             precision=a.precision,
             baked_from=a.baked_from,
+            close_ups=not a.no_close_ups,
             extractor_size=a.extractor_size,
             max_keypoints=a.max_keypoints,
         )
@@ -142,11 +149,13 @@ def main(argv: list[str] | None = None) -> int:
     n, d = len(contents.landmark_xyz), contents.extractor.descriptor_dim
     raw = n * d * 4
     size = out.stat().st_size
+    views = contents.view_descriptors
+    close = "" if views is None else f" + {len(views)} close-up"
     print(
         f"splatloc-export: wrote {out} ({size / 1e6:.2f} MB, {n} landmarks, "
         f"{contents.keyframes.count} keyframes, descriptors {a.descriptors}/"
-        f"{a.precision}) in {time.perf_counter() - t0:.0f} s; raw float32 landmark "
-        f"descriptors alone would be {raw / 1e6:.2f} MB"
+        f"{a.precision}{close}) in {time.perf_counter() - t0:.0f} s; raw float32 "
+        f"landmark descriptors alone would be {raw / 1e6:.2f} MB"
     )
     print(f"  inspect it with: splatloc-inspect {out}")
     return 0

@@ -64,6 +64,11 @@ class ExportConfig:
     workspace with Gaussians): the landmarks' key Gaussians' own latents ("alpha")
     or the latent maps rendered at the landmarks' spawning keyframes
     ("alpha-rendered")."""
+    close_ups: bool = True
+    """Pack the workspace's close-up descriptors (stage ``novel_views``) with the
+    fused ones as section ``view_descriptors``: room demo map 3.65 -> 4.6 MB,
+    viewpoint split 117 -> 127 of 150 right (README, "Decisions"). Only beside
+    descriptors baked from the fused volume, whose pipeline made them."""
     extractor_size: tuple[int, int] | None = None
     """(width, height) of the extractor graph; None = the keyframes' image size."""
     max_keypoints: int | None = None
@@ -168,10 +173,11 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
         visible_offsets=kf.visible_offsets,
         visible_indices=kf.visible_indices,
     )
-    baked = decoder = None
+    baked = decoder = close_ups = None
     if cfg.descriptors in ("baked", "both"):
         if cfg.baked_from == "fused":
             baked = art.landmark_descriptors(ws)
+            close_ups = art.close_up_descriptors(ws) if cfg.close_ups else None
         elif cfg.baked_from == "field":
             baked = field.predict(xyz.astype(np.float32))
         elif cfg.baked_from == "alpha":
@@ -207,6 +213,8 @@ def map_contents(ws: Workspace, config: ExportConfig | None = None) -> MapConten
         ),
         descriptors=baked,
         decoder=decoder,
+        view_descriptors=None if close_ups is None else close_ups[0],
+        view_landmark_ids=None if close_ups is None else close_ups[1],
     )
 
 

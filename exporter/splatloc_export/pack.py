@@ -91,6 +91,11 @@ class MapContents:
     """(N, D) float descriptors to bake into the map, or None (decoder only)."""
     decoder: DecoderGraph | None = None
     """Descriptor-field decoder graph, or None (baked descriptors only)."""
+    view_descriptors: np.ndarray | None = None
+    """(M, D) more descriptors of some landmarks (from virtual close-ups), stored at
+    the baked descriptors' precision, or None."""
+    view_landmark_ids: np.ndarray | None = None
+    """(M,) ascending landmark id of each ``view_descriptors`` row."""
 
     def __post_init__(self) -> None:
         for name, cls in [
@@ -196,6 +201,7 @@ def _descriptors(d: BakedDescriptors) -> bytes:
     }[d.precision]
     values = _vec(b, d.values.view(np.uint16) if d.precision == "fp16" else d.values)
     scales = None if d.scales is None else _vec(b, d.scales)
+    ids = None if d.landmark_ids is None else _vec(b, d.landmark_ids)
     fb.DescriptorsStart(b)
     fb.DescriptorsAddCount(b, d.values.shape[0])
     fb.DescriptorsAddDim(b, d.dim)
@@ -203,6 +209,8 @@ def _descriptors(d: BakedDescriptors) -> bytes:
     add(b, values)
     if scales is not None:
         fb.DescriptorsAddScales(b, scales)
+    if ids is not None:
+        fb.DescriptorsAddLandmarkIds(b, ids)
     return _finish(b, fb.DescriptorsEnd(b))
 
 
@@ -345,6 +353,17 @@ def encode_sections(
             baked = quantize_descriptors(c.descriptors, options.descriptor_precision)
         except ValueError as e:
             raise ValueError(f"MapContents.descriptors: {e}") from e
+    views = None
+    if (c.view_descriptors is None) != (c.view_landmark_ids is None):
+        raise ValueError(
+            "MapContents.view_descriptors and view_landmark_ids go together"
+        )
+    if c.view_descriptors is not None:
+        try:
+            q = quantize_descriptors(c.view_descriptors, options.descriptor_precision)
+            views = BakedDescriptors(q.values, q.scales, c.view_landmark_ids)
+        except ValueError as e:
+            raise ValueError(f"MapContents.view_descriptors: {e}") from e
     try:
         check_consistent(
             lm.count,
@@ -355,6 +374,7 @@ def encode_sections(
             c.retrieval,
             c.budgets,
             c.provenance,
+            views,
         )
     except ValueError as e:
         raise ValueError(f"MapContents: {e}") from e
@@ -368,6 +388,7 @@ def encode_sections(
         "retrieval": _retrieval(c.retrieval),
         "budgets": _budgets(c.budgets),
         "provenance": _provenance(c.provenance),
+        "view_descriptors": None if views is None else _descriptors(views),
     }
     return {k: v for k, v in sections.items() if v is not None}
 

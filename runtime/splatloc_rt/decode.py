@@ -19,8 +19,21 @@ from .mapfile import MapFile, MapFormatError
 from .memory import resident_bytes
 
 
+def view_layers(landmark_ids: np.ndarray, n: int) -> np.ndarray:
+    """(S, n) int64: the row of ``view_descriptors`` holding landmark j's s-th view
+    descriptor, -1 where it has fewer (``landmark_ids`` ascending, one per row)."""
+    ids = np.asarray(landmark_ids, np.int64)
+    if len(ids) == 0:
+        return np.zeros((0, n), np.int64)
+    layer = np.arange(len(ids)) - np.searchsorted(ids, ids, side="left")
+    out = np.full((int(layer.max()) + 1, n), -1, np.int64)
+    out[layer, ids] = np.arange(len(ids))
+    return out
+
+
 class DescriptorSource:
-    """``source(ids) -> (len(ids), D) float32`` unit descriptors."""
+    """``source(ids) -> (len(ids), D) float32`` unit descriptors, and
+    ``source.views(ids)``: the map's view descriptors of the same landmarks."""
 
     def __init__(
         self,
@@ -48,6 +61,12 @@ class DescriptorSource:
             )
         self._baked = None if mode == "decoder" else map_file.descriptors
         self._xyz = xyz
+        self._views = map_file.view_descriptors
+        self._view_rows = (
+            np.zeros((0, len(xyz)), np.int64)
+            if self._views is None
+            else view_layers(self._views.landmark_ids, len(xyz))
+        )
         self.session_bytes = 0
         self._session = None
         self._lock = threading.Lock()
@@ -94,6 +113,19 @@ class DescriptorSource:
             return self._run(ids)
         with self._lock:
             return self._cached(ids)
+
+    def views(self, ids: np.ndarray) -> list[np.ndarray]:
+        """One (len(ids), D) float32 array per view layer: each landmark's next
+        view descriptor, a zero row where it has no more (similarity 0, below any
+        match floor). [] for a map without view descriptors."""
+        ids = np.asarray(ids, np.int64)
+        out = []
+        for rows in self._view_rows[:, ids]:
+            has = rows >= 0
+            layer = np.zeros((len(ids), self._views.dim), np.float32)
+            layer[has] = self._views.decode(rows[has])
+            out.append(layer)
+        return out
 
     def _cached(self, ids: np.ndarray) -> np.ndarray:
         self._tick += 1

@@ -63,6 +63,10 @@ def _summary(m: MapFile, name: str) -> str:
     if name == "descriptors":
         d = m.descriptors
         return f"{d.values.shape[0]} x {d.dim} {d.precision}"
+    if name == "view_descriptors":
+        v = m.view_descriptors
+        owners = len(np.unique(v.landmark_ids))
+        return f"{v.values.shape[0]} x {v.dim} {v.precision} for {owners} landmarks"
     if name == "decoder":
         g = m.decoder
         batch = g.max_batch or "dynamic"
@@ -138,6 +142,9 @@ def report(m: MapFile, path: str) -> str:
     if m.decoder is not None:
         n = m.section_sizes["decoder"]
         parts.append(f"decoder graph {n:,} B ({n / raw:.3f}x)")
+    if m.view_descriptors is not None:
+        n = m.section_sizes["view_descriptors"]
+        parts.append(f"close-up views {n:,} B ({n / raw:.3f}x)")
     lines += [
         "",
         f"descriptors: raw float32 {lm.count} x {m.extractor.descriptor_dim} = "

@@ -929,10 +929,12 @@ class Localizer:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(candidates' descriptors, query indices, candidate indices): the
         nearest-neighbour matches best first, as PROSAC samples them
-        (``LocalizerOptions.prosac_order``)."""
+        (``LocalizerOptions.prosac_order``). A candidate with view descriptors in
+        the map (virtual close-ups) matches by the most similar of its own."""
         o = self.options
         with timer.stage("decode"):
             lm_desc = self._descriptors(ids)
+            views = self._descriptors.views(ids)
         with timer.stage("match"):
             m = match_descriptors(
                 desc,
@@ -940,6 +942,7 @@ class Localizer:
                 mutual=o.mutual,
                 ratio=o.ratio_test,
                 min_similarity=o.min_similarity,
+                views=views,
             )
             quality = m.margin if o.prosac_order == "margin" else m.similarity
             order = np.argsort(-quality, kind="stable")

@@ -182,10 +182,11 @@ def _decode_descriptors(t: fb.Descriptors) -> BakedDescriptors:
     values = _vec(t, "values" + suffix, n * d).reshape(n, d)
     if suffix == "_f16":
         values = values.view(np.float16)
+    ids = _vec(t, "landmark_ids", n, required=False)
     if suffix == "_i8":
-        return BakedDescriptors(values, _vec(t, "scales", n))
+        return BakedDescriptors(values, _vec(t, "scales", n), ids)
     _absent(t, "scales")
-    return BakedDescriptors(values)
+    return BakedDescriptors(values, landmark_ids=ids)
 
 
 def _decode_decoder(t: fb.Decoder) -> DecoderGraph:
@@ -281,6 +282,7 @@ _DECODERS = {
     "retrieval": (fb.Retrieval, _decode_retrieval),
     "budgets": (fb.Budgets, _decode_budgets),
     "provenance": (fb.Provenance, _decode_provenance),
+    "view_descriptors": (fb.Descriptors, _decode_descriptors),
 }
 
 _MIN_SIZE = 8 + TRAILER.size  # root offset + identifier + trailer
@@ -406,7 +408,8 @@ class MapFile:
     Attributes: ``size`` (bytes), ``schema_version``, ``min_reader_version``,
     ``section_sizes`` (bytes per present section) and one attribute per section
     (``scene``, ``landmarks``, ``descriptors`` or None, ``decoder`` or None,
-    ``extractor``, ``keyframes``, ``retrieval``, ``budgets``, ``provenance``). Arrays
+    ``extractor``, ``keyframes``, ``retrieval``, ``budgets``, ``provenance``,
+    ``view_descriptors`` or None). Arrays
     are read-only views into the file: keep the MapFile alive while using them.
     """
 
@@ -426,6 +429,7 @@ class MapFile:
         self.retrieval: Retrieval = fields["retrieval"]
         self.budgets: Budgets = fields["budgets"]
         self.provenance: Provenance = fields["provenance"]
+        self.view_descriptors: BakedDescriptors | None = fields["view_descriptors"]
 
     @classmethod
     def open(cls, path: str | PathLike) -> MapFile:

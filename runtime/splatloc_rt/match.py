@@ -44,9 +44,12 @@ def match_descriptors(
     mutual: bool = MUTUAL,
     ratio: float = RATIO,
     min_similarity: float = 0.0,
+    views: list[np.ndarray] | tuple[np.ndarray, ...] = (),
 ) -> Matches:
     """Match unit descriptors query (M, D) to landmarks (N, D).
 
+    ``views``: more (N, D) descriptors of the same landmarks (zero rows where one
+    has none); a pair's similarity is the largest over the landmark's descriptors.
     A pair (i, j) is kept when j is i's nearest landmark, (if ``mutual``) i is j's
     nearest query, the cosine similarity is >= ``min_similarity`` and the distance
     ratio to i's second nearest landmark is < ``ratio`` (distances on the unit sphere,
@@ -63,6 +66,10 @@ def match_descriptors(
         none = np.zeros(0, np.float32)
         return Matches(empty, empty, none, none)
     sim = q @ lm.T
+    for v in views:
+        if np.shape(v) != lm.shape:
+            raise ValueError(f"views must be {lm.shape} like landmarks: {np.shape(v)}")
+        np.maximum(sim, q @ np.asarray(v, np.float32).T, out=sim)
     rows = np.arange(len(q))
     nn = np.argmax(sim, axis=1)
     best = sim[rows, nn]

@@ -217,12 +217,17 @@ class Keyframes(_Artifact):
 
 @dataclass(frozen=True)
 class LandmarkViews(_Artifact):
-    """Landmark descriptors merged with their novel views' (stage ``novel_views``)."""
+    """Landmark descriptors merged with their orbits' and the close-ups' own
+    (stage ``novel_views``)."""
 
     FILE: ClassVar[str] = "landmark_views"
     descriptors: np.ndarray = field(metadata=_array("f", "N", "D"))
     counts: np.ndarray = field(metadata=_array("iu", "Y", "N"))
-    """Renders that gave each landmark a descriptor, per virtual-view yaw."""
+    """Renders that gave each landmark a descriptor, per orbit (yaw)."""
+    close_ups: np.ndarray = field(metadata=_array("f", "C", "N", "D"))
+    """Each landmark's descriptor per close-up (unit; zero where none saw it)."""
+    close_up_counts: np.ndarray = field(metadata=_array("iu", "C", "N"))
+    """Renders that gave each landmark a close-up descriptor."""
 
 
 @dataclass(frozen=True)
@@ -305,3 +310,19 @@ def landmark_descriptors(ws: Workspace) -> np.ndarray:
         if not rec.get("skipped"):
             return LandmarkViews.load(ws).descriptors.astype(np.float32)
     return Landmarks.load(ws).descriptors.astype(np.float32)
+
+
+def close_up_descriptors(ws: Workspace) -> tuple[np.ndarray, np.ndarray] | None:
+    """(descriptors (M, D) float32, ascending landmark ids (M,)) of the landmarks'
+    close-ups (stage ``novel_views``), one row per close-up that saw a landmark;
+    None without them."""
+    landmark_descriptors(ws)  # the same staleness check
+    if not ws.has_stage("novel_views") or ws.stage_record("novel_views").get("skipped"):
+        return None
+    v = LandmarkViews.load(ws)
+    layer, ids = np.nonzero(v.close_up_counts > 0)
+    if len(ids) == 0:
+        return None
+    order = np.lexsort((layer, ids))
+    layer, ids = layer[order], ids[order]
+    return v.close_ups[layer, ids].astype(np.float32), ids.astype(np.uint32)

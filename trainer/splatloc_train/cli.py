@@ -97,7 +97,9 @@ def _config(a: argparse.Namespace) -> TrainConfig:
     if a.landmark_score:
         cfg = dataclasses.replace(cfg, landmark_score=a.landmark_score)
     if a.no_novel_views:
-        cfg = dataclasses.replace(cfg, novel_views=NovelViewConfig(yaw_deg=()))
+        cfg = dataclasses.replace(
+            cfg, novel_views=NovelViewConfig(yaw_deg=(), close_ups=())
+        )
     return cfg
 
 
@@ -148,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
         "--no-novel-views",
         action="store_true",
         help="skip stage novel_views (descriptors of the keyframes re-rendered 35 "
-        "deg to either side merged into the landmarks'; README, 'Decisions')",
+        "deg to either side merged into the landmarks', and from twice as close "
+        "kept beside them; README, 'Decisions')",
     )
     add_common_arguments(p)
     a = p.parse_args(argv)

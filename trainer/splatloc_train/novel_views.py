@@ -4,9 +4,11 @@ ALIKED is neither viewpoint- nor scale-invariant, and the fused descriptor of a
 landmark is the mean over the keyframes' own viewpoints: a query 30-45 degrees off
 every keyframe matches it poorly. Each keyframe's RGB-D can therefore be re-rendered
 from virtual cameras orbiting the point it looks at (``NOVEL_VIEW_YAWS``: 35 degrees
-to either side), ALIKED runs on those renders, and the descriptors sampled at the
-landmarks each render sees are merged into the landmark's descriptor (a
-view-synthesis use of the map that the SplatLoc paper does not make).
+to either side) and from a camera twice as close (``CLOSE_UPS``), ALIKED runs on
+those renders, and the descriptors sampled at the landmarks each render sees are
+merged into the landmark's descriptor (orbits) or kept beside it (close-ups: the map's
+``view_descriptors``, matched by the more similar) — a view-synthesis use of the map
+that the SplatLoc paper does not make.
 
 On by default (:class:`NovelViewConfig`; ``splatloc-train --no-novel-views``
 turns it off): on the room and apartment viewpoint splits 270 -> 282 of 375 frames
@@ -37,6 +39,8 @@ from .keyframes import visible_landmarks
 _UP = np.array([0.0, 0.0, 1.0])
 NOVEL_VIEW_YAWS = (35.0, -35.0)
 """The measured setting, the default: 35 degrees either side."""
+CLOSE_UPS = (0.5,)
+"""The measured setting, the default: one close-up at half the keyframe's distance."""
 
 
 @dataclass(frozen=True)
@@ -45,11 +49,20 @@ class NovelViewConfig:
 
     yaw_deg: tuple[float, ...] = NOVEL_VIEW_YAWS
     """Orbits of the camera about the vertical through the point it looks at
-    (the median depth of the central ninth of the image); () skips the stage.
-    Tried and not kept (README, "Decisions"): pitch orbits of 25 degrees beside
-    these, and a camera moved halfway to the point with its focal length halved."""
+    (the median depth of the central ninth of the image); () with no
+    ``close_ups`` skips the stage. Tried and not kept (README, "Decisions"):
+    pitch orbits of 25 degrees beside these, and a camera moved halfway to the
+    point with its focal length halved."""
+    close_ups: tuple[float, ...] = CLOSE_UPS
+    """Virtual cameras on the line from the keyframe to the point it looks at, at
+    this share of its distance (0.5: twice as close). Their descriptors are not
+    merged: each is kept beside the landmark's own (map section
+    ``view_descriptors``), and a query matches the landmark by the more similar.
+    Room viewpoint split, 5cm/5deg: 117 -> 127 of 150 right, 0 wrong (README,
+    "Decisions"). Merging a close-up into the mean instead (a camera halfway in,
+    its focal length halved) lost 3 frames."""
     weight: float = 0.5
-    """Weight of each virtual view's mean descriptor against the fused one (1)."""
+    """Weight of each orbit's mean descriptor against the fused one (1)."""
     depth_tolerance: float = 0.05
     """A render sees a landmark when its warped depth agrees within this (metres)."""
     hole_margin_px: int = 3
@@ -61,8 +74,21 @@ class NovelViewConfig:
                 f"NovelViewConfig.yaw_deg must be finite angles in (-90, 90), "
                 f"got {self.yaw_deg}"
             )
+        if not all(np.isfinite(f) and 0 < f < 1 for f in self.close_ups):
+            raise ValueError(
+                f"NovelViewConfig.close_ups must be distance shares in (0, 1), "
+                f"got {self.close_ups}"
+            )
         if not self.weight > 0:
             raise ValueError(f"NovelViewConfig.weight must be > 0, got {self.weight}")
+
+    @property
+    def views(self) -> tuple[tuple[float, float], ...]:
+        """(yaw_deg, distance share) of every virtual camera: the orbits, then the
+        close-ups."""
+        return tuple((y, 1.0) for y in self.yaw_deg) + tuple(
+            (0.0, f) for f in self.close_ups
+        )
 
 
 @njit(cache=True)
@@ -114,19 +140,20 @@ def forward_warp(
 def virtual_poses(
     T_wc: np.ndarray, depth: np.ndarray, config: NovelViewConfig
 ) -> list[np.ndarray | None]:
-    """Cameras orbiting the point the keyframe looks at by each ``yaw_deg``,
-    looking at it (None where the orbit is undefined: a keyframe without valid
-    central depth, or one looking straight down or up)."""
+    """The cameras of ``config.views`` looking at the point the keyframe looks at:
+    orbiting it by each ``yaw_deg``, then moved towards it by each ``close_ups``
+    share (None where a view is undefined: a keyframe without valid central depth,
+    or one looking straight down or up)."""
     h, w = depth.shape
     centre = depth[h // 3 : 2 * h // 3, w // 3 : 2 * w // 3]
     if not np.any(centre > 0):
-        return [None] * len(config.yaw_deg)
+        return [None] * len(config.views)
     target = T_wc[:3, 3] + float(np.median(centre[centre > 0])) * T_wc[:3, 2]
     out = []
-    for yaw in config.yaw_deg:
+    for yaw, share in config.views:
         a = np.radians(yaw)
         R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-        eye = target + R @ (T_wc[:3, 3] - target)
+        eye = target + share * (R @ (T_wc[:3, 3] - target))
         try:
             out.append(look_at(eye, target, _UP))
         except ValueError:
@@ -142,15 +169,15 @@ def novel_view_descriptors(
     config: NovelViewConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean unit descriptor of each landmark over the renders that see it, per
-    virtual view (index into ``config.yaw_deg``).
+    virtual view (index into ``config.views``).
 
     ``frames`` yields (rgb, depth, T_wc, ids of the landmarks the keyframe sees);
     ``net`` is the feature network that made the map (:mod:`.features.networks`).
     Returns (descriptors (V, N, D) float32, unit or zero; counts (V, N) int32).
     """
     n, dim = len(xyz), net.dim
-    sums = np.zeros((len(config.yaw_deg), n, dim), np.float64)
-    counts = np.zeros((len(config.yaw_deg), n), np.int32)
+    sums = np.zeros((len(config.views), n, dim), np.float64)
+    counts = np.zeros((len(config.views), n), np.int32)
     grow = np.ones((2 * config.hole_margin_px + 1,) * 2, np.uint8)
     for rgb, depth, T_wc, seen in frames:
         for k, T_v in enumerate(virtual_poses(T_wc, depth, config)):

@@ -24,7 +24,7 @@ FLATC_ARGS = ("--python", "--gen-onefile")
 
 FILE_IDENTIFIER = b"SLM1"
 """Bytes 4-8 of every map; changes only with a binary-breaking schema change."""
-SCHEMA_VERSION = "1.0.0"
+SCHEMA_VERSION = "1.1.0"
 """Schema version this code writes, and the newest ``min_reader_version`` it reads."""
 MIN_READER_VERSION = "1.0.0"
 """``min_reader_version`` written into new maps: the oldest reader that can use them."""
@@ -39,10 +39,11 @@ SECTIONS = (
     "retrieval",
     "budgets",
     "provenance",
+    "view_descriptors",
 )
 """Root-table sections in schema order; each is a nested FlatBuffer with a CRC-32."""
-OPTIONAL_SECTIONS = frozenset({"descriptors", "decoder"})
-"""Sections a map may omit (it needs at least one of the two)."""
+OPTIONAL_SECTIONS = frozenset({"descriptors", "decoder", "view_descriptors"})
+"""Sections a map may omit (it needs descriptors or a decoder, or both)."""
 SECTION_ALIGNMENT = 16
 """Every section's bytes start at a multiple of this offset from the file start."""
 

@@ -249,12 +249,16 @@ class Landmarks:
 
 @dataclass(frozen=True, eq=False)
 class BakedDescriptors:
-    """Local descriptors pre-decoded at the landmarks."""
+    """Local descriptors pre-decoded at the landmarks (section ``descriptors``: row
+    i is landmark i), or more descriptors of some of them (``view_descriptors``)."""
 
     values: np.ndarray
     """(N, D) float32, float16, or int8 (then value = int8 * scale)."""
     scales: np.ndarray | None = None
     """(N,) float32 >= 0 per-vector scales, for int8 values only."""
+    landmark_ids: np.ndarray | None = None
+    """(N,) uint32 ascending ids of the landmarks the rows describe
+    (``view_descriptors`` only; None: row i is landmark i)."""
 
     def __post_init__(self) -> None:
         v = np.asarray(self.values)
@@ -282,6 +286,16 @@ class BakedDescriptors:
                 f"BakedDescriptors.values must be (N>=1, D>=1), got {v.shape}"
             )
         _set(self, "values", v)
+        if self.landmark_ids is not None:
+            ids = _shape(
+                np.asarray(self.landmark_ids), "BakedDescriptors.landmark_ids",
+                (len(v),),
+            )  # fmt: skip
+            if ids.dtype.kind not in "iu" or (ids.size and int(ids.min()) < 0):
+                raise ValueError("BakedDescriptors.landmark_ids must be integers >= 0")
+            if np.any(np.diff(ids.astype(np.int64)) < 0):
+                raise ValueError("BakedDescriptors.landmark_ids must be ascending")
+            _set(self, "landmark_ids", ids.astype(np.uint32, copy=False))
 
     @property
     def precision(self) -> Literal["fp32", "fp16", "int8"]:
@@ -554,6 +568,7 @@ def check_consistent(
     retrieval: Retrieval,
     budgets: Budgets,
     provenance: Provenance,
+    view_descriptors: BakedDescriptors | None = None,
 ) -> None:
     """Cross-section rules; ValueError naming both sides of the first one broken."""
     d = extractor.descriptor_dim
@@ -567,6 +582,24 @@ def check_consistent(
             )
         if descriptors.dim != d:
             raise ValueError(f"descriptors have D={descriptors.dim}, extractor D={d}")
+        if descriptors.landmark_ids is not None:
+            raise ValueError(
+                "descriptors carry landmark_ids (only view_descriptors may: the "
+                "descriptors section has one row per landmark, in order)"
+            )
+    if view_descriptors is not None:
+        ids = view_descriptors.landmark_ids
+        if ids is None:
+            raise ValueError("view_descriptors need landmark_ids (whose rows they are)")
+        if ids.size and int(ids[-1]) >= num_landmarks:
+            raise ValueError(
+                f"view_descriptors describe landmark id {int(ids[-1])} but the map "
+                f"has {num_landmarks} landmarks"
+            )
+        if view_descriptors.dim != d:
+            raise ValueError(
+                f"view_descriptors have D={view_descriptors.dim}, extractor D={d}"
+            )
     if decoder is not None and decoder.dim != d:
         raise ValueError(f"decoder has D={decoder.dim}, extractor D={d}")
     if retrieval.codebook.shape[1] != d:

@@ -1,6 +1,7 @@
 """Stage ``novel_views`` (on by default): each keyframe re-rendered from virtual
-cameras 35 degrees to either side; descriptors the renders give the landmarks are
-merged into theirs (:mod:`splatloc_train.novel_views`)."""
+cameras 35 degrees to either side, whose descriptors of the landmarks are merged
+into theirs, and from one twice as close, whose are kept beside them
+(:mod:`splatloc_train.novel_views`)."""
 
 from __future__ import annotations
 
@@ -20,12 +21,13 @@ of them redoes it and the stages after it."""
 
 
 def run(ctx: Run) -> dict[str, Any]:
-    """Descriptors of the landmarks in virtual views of every keyframe, merged into
-    the fused ones (``landmark_views.npz``; the exporter prefers them)."""
+    """Descriptors of the landmarks in virtual views of every keyframe: the orbits'
+    merged into the fused ones, the close-ups' on their own (``landmark_views.npz``;
+    the exporter prefers the merged and packs the close-ups)."""
     from ..features.networks import pretrained
 
     cfg = ctx.config.novel_views
-    if not cfg.yaw_deg:
+    if not cfg.views:
         return {"files": [], "skipped": True}
     lm = Landmarks.load(ctx.ws)
     kf = Keyframes.load(ctx.ws)
@@ -45,18 +47,26 @@ def run(ctx: Run) -> dict[str, Any]:
         pretrained(ctx.config.extractor),
         cfg,
     )
-    merged = merge_descriptors(lm.descriptors, views, counts, cfg.weight)
+    k = len(cfg.yaw_deg)
+    merged = merge_descriptors(lm.descriptors, views[:k], counts[:k], cfg.weight)
     files = [
-        LandmarkViews(descriptors=merged.astype(np.float16), counts=counts).save(ctx.ws)
+        LandmarkViews(
+            descriptors=merged.astype(np.float16),
+            counts=counts[:k],
+            close_ups=views[k:].astype(np.float16),
+            close_up_counts=counts[k:],
+        ).save(ctx.ws)
     ]
     covered = float((counts.sum(0) > 0).mean())
+    close = float((counts[k:].sum(0) > 0).mean()) if len(cfg.close_ups) else 0.0
     ctx.log(
-        f"novel views: {len(cfg.yaw_deg)} per keyframe; {100 * covered:.0f} % of "
-        f"the landmarks seen in at least one"
+        f"novel views: {len(cfg.views)} per keyframe; {100 * covered:.0f} % of "
+        f"the landmarks seen in at least one, {100 * close:.0f} % in a close-up"
     )
     return {
         "files": files,
-        "views_per_keyframe": len(cfg.yaw_deg),
+        "views_per_keyframe": len(cfg.views),
         "landmarks_covered": covered,
+        "landmarks_in_close_ups": close,
         "renders_per_landmark_median": float(np.median(counts.sum(0))),
     }

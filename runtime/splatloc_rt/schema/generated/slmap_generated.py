@@ -476,8 +476,35 @@ class Descriptors(object):
         o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(16))
         return o == 0
 
+    # Descriptors
+    def LandmarkIds(self, j):
+        o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(18))
+        if o != 0:
+            a = self._tab.Vector(o)
+            return self._tab.Get(flatbuffers.number_types.Uint32Flags, a + flatbuffers.number_types.UOffsetTFlags.py_type(j * 4))
+        return 0
+
+    # Descriptors
+    def LandmarkIdsAsNumpy(self):
+        o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(18))
+        if o != 0:
+            return self._tab.GetVectorAsNumpy(flatbuffers.number_types.Uint32Flags, o)
+        return 0
+
+    # Descriptors
+    def LandmarkIdsLength(self):
+        o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(18))
+        if o != 0:
+            return self._tab.VectorLen(o)
+        return 0
+
+    # Descriptors
+    def LandmarkIdsIsNone(self):
+        o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(18))
+        return o == 0
+
 def DescriptorsStart(builder):
-    builder.StartObject(7)
+    builder.StartObject(8)
 
 def DescriptorsAddCount(builder, count):
     builder.PrependUint32Slot(0, count, 0)
@@ -510,6 +537,12 @@ def DescriptorsAddScales(builder, scales):
     builder.PrependUOffsetTRelativeSlot(6, flatbuffers.number_types.UOffsetTFlags.py_type(scales), 0)
 
 def DescriptorsStartScalesVector(builder, numElems):
+    return builder.StartVector(4, numElems, 4)
+
+def DescriptorsAddLandmarkIds(builder, landmarkIds):
+    builder.PrependUOffsetTRelativeSlot(7, flatbuffers.number_types.UOffsetTFlags.py_type(landmarkIds), 0)
+
+def DescriptorsStartLandmarkIdsVector(builder, numElems):
     return builder.StartVector(4, numElems, 4)
 
 def DescriptorsEnd(builder):
@@ -1775,8 +1808,42 @@ class Map(object):
             return self._tab.Get(flatbuffers.number_types.Uint32Flags, o + self._tab.Pos)
         return 0
 
+    # Map
+    def ViewDescriptors(self, j):
+        o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(44))
+        if o != 0:
+            a = self._tab.Vector(o)
+            return self._tab.Get(flatbuffers.number_types.Uint8Flags, a + flatbuffers.number_types.UOffsetTFlags.py_type(j * 1))
+        return 0
+
+    # Map
+    def ViewDescriptorsAsNumpy(self):
+        o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(44))
+        if o != 0:
+            return self._tab.GetVectorAsNumpy(flatbuffers.number_types.Uint8Flags, o)
+        return 0
+
+    # Map
+    def ViewDescriptorsLength(self):
+        o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(44))
+        if o != 0:
+            return self._tab.VectorLen(o)
+        return 0
+
+    # Map
+    def ViewDescriptorsIsNone(self):
+        o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(44))
+        return o == 0
+
+    # Map
+    def ViewDescriptorsCrc32(self):
+        o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(46))
+        if o != 0:
+            return self._tab.Get(flatbuffers.number_types.Uint32Flags, o + self._tab.Pos)
+        return 0
+
 def MapStart(builder):
-    builder.StartObject(20)
+    builder.StartObject(22)
 
 def MapAddSchemaVersion(builder, schemaVersion):
     builder.PrependUOffsetTRelativeSlot(0, flatbuffers.number_types.UOffsetTFlags.py_type(schemaVersion), 0)
@@ -1864,6 +1931,15 @@ def MapStartProvenanceVector(builder, numElems):
 
 def MapAddProvenanceCrc32(builder, provenanceCrc32):
     builder.PrependUint32Slot(19, provenanceCrc32, 0)
+
+def MapAddViewDescriptors(builder, viewDescriptors):
+    builder.PrependUOffsetTRelativeSlot(20, flatbuffers.number_types.UOffsetTFlags.py_type(viewDescriptors), 0)
+
+def MapStartViewDescriptorsVector(builder, numElems):
+    return builder.StartVector(1, numElems, 1)
+
+def MapAddViewDescriptorsCrc32(builder, viewDescriptorsCrc32):
+    builder.PrependUint32Slot(21, viewDescriptorsCrc32, 0)
 
 def MapEnd(builder):
     return builder.EndObject()
