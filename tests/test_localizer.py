@@ -174,8 +174,12 @@ def test_decoder_maps_match_with_the_decoded_descriptors(e2e_map, e2e_scene):
         kp, desc = feats.keypoints[:n_kp], feats.descriptors[:n_kp]
         _, ids = dec._candidates(desc, cam, None, n_cand, _Timer())
         decoded = run_decoder(bytes(dec._map.decoder.model), dec._xyz[ids])
+        views = dec._descriptors.views(ids)  # the map's close-ups, baked either way
         assert dec.memory_report()["map.decoder"] > 0
-    m = match_descriptors(desc, decoded, min_similarity=opts.min_similarity)
+    assert views  # the e2e map has close-up descriptors (the default)
+    m = match_descriptors(
+        desc, decoded, min_similarity=opts.min_similarity, views=views
+    )
     assert res.num_candidates == len(ids) and res.num_matches == len(m.query) >= 4
     want = np.c_[kp[m.query], ids[m.landmark]].astype(np.float32)
     got = res.inliers[:, :3]

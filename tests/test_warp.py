@@ -93,7 +93,12 @@ def test_a_turned_query_localizes_through_the_retry(e2e_map, e2e_scene):
     cam = f.camera
     assert abs(cam.cx - (cam.width - 1) / 2) < 1 and abs(cam.fx - cam.fy) < 1e-6
     img, cam_from_world = _turned(f, 90.0)
-    with Localizer.from_file(e2e_map) as loc:
+    # the turn alone: with every default warp, -45 deg also accepts a pose 10 cm off
+    # with 2/3 of the support on this test-sized map, and the rule for rival warps
+    # (tested below) rejects the frame as ambiguous
+    with Localizer.from_file(
+        e2e_map, LocalizerOptions(query_warps=((-90.0, 1.0),))
+    ) as loc:
         res = loc.localize(img, cam)
     assert res.success, res.reason
     assert res.query_warp == (-90.0, 1.0)
