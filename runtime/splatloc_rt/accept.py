@@ -116,10 +116,11 @@ class AcceptConfig:
     max_clipped_fraction: float = 0.85
     """Largest share of clipped pixels (a channel at 255, or all three at 0) a frame
     may have (:func:`exposure_reason`; 1 disables). Tiny demo map (320x240), test
-    frames x2 / x3 / x4 / x6 brighter: 49 / 80 / 92 / 93 % clipped, median error
-    0.5 / 1.0 / 2.4 / 5.0 cm, 0 / 0 / 1 / 10 of 20 accepted poses beyond 5 cm, all
-    with confidence 0.6-0.9. No test or viewpoint frame of the room and apartment
-    presets has more than 13 % (README, "Rejection")."""
+    frames x2 / x3 / x4 / x6 brighter: 50 / 81 / 92 / 93 % clipped, median error
+    0.5 / 0.9 / 2.3 / 5.3 cm, 0 / 0 / 1 / 11 of 20 accepted poses beyond 5 cm, at
+    confidence 0.6-0.9. No test or viewpoint frame of the room and apartment
+    presets has more than 13 % (``benchmarks/bench_exposure.py``; README,
+    "Rejection")."""
     grid: tuple[int, int] = (8, 6)
     """Cells (columns, rows) of the coverage grid."""
     nearest_keyframes: int = 3
