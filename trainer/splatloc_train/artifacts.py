@@ -296,19 +296,27 @@ def load_alpha_features(ws: Workspace) -> tuple[Any, Any]:
     return read_gaussians_ply(ws.path("gaussians.ply")), feats
 
 
+def _landmark_views(ws: Workspace) -> LandmarkViews | None:
+    """Stage ``novel_views``'s output, None when the stage is absent or skipped;
+    WorkspaceError when it ran on older landmarks."""
+    if not ws.has_stage("novel_views"):
+        return None
+    rec = ws.stage_record("novel_views")
+    upstream = {k: v for k, v in rec["config"].items() if k != "novel_views"}
+    if upstream != ws.stage_record("keyframes")["config"]:
+        raise WorkspaceError(
+            f"workspace {ws.root}: the novel_views stage predates its landmarks; "
+            "re-run `splatloc-train` to finish it"
+        )
+    return None if rec.get("skipped") else LandmarkViews.load(ws)
+
+
 def landmark_descriptors(ws: Workspace) -> np.ndarray:
     """The landmarks' fused descriptors (float32, unit), merged with their novel
     views' when the workspace has them (stage ``novel_views``)."""
-    if ws.has_stage("novel_views"):
-        rec = ws.stage_record("novel_views")
-        upstream = {k: v for k, v in rec["config"].items() if k != "novel_views"}
-        if upstream != ws.stage_record("keyframes")["config"]:
-            raise WorkspaceError(
-                f"workspace {ws.root}: the novel_views stage predates its landmarks; "
-                "re-run `splatloc-train` to finish it"
-            )
-        if not rec.get("skipped"):
-            return LandmarkViews.load(ws).descriptors.astype(np.float32)
+    views = _landmark_views(ws)
+    if views is not None:
+        return views.descriptors.astype(np.float32)
     return Landmarks.load(ws).descriptors.astype(np.float32)
 
 
@@ -316,10 +324,9 @@ def close_up_descriptors(ws: Workspace) -> tuple[np.ndarray, np.ndarray] | None:
     """(descriptors (M, D) float32, ascending landmark ids (M,)) of the landmarks'
     close-ups (stage ``novel_views``), one row per close-up that saw a landmark;
     None without them."""
-    landmark_descriptors(ws)  # the same staleness check
-    if not ws.has_stage("novel_views") or ws.stage_record("novel_views").get("skipped"):
+    v = _landmark_views(ws)
+    if v is None:
         return None
-    v = LandmarkViews.load(ws)
     layer, ids = np.nonzero(v.close_up_counts > 0)
     if len(ids) == 0:
         return None
