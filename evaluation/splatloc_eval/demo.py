@@ -508,7 +508,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="the tiny scene and six variants (about 11 minutes from scratch)",
+        help="the tiny scene and seven variants (about 11 minutes from scratch)",
     )
     p.add_argument(
         "--gaussians",
