@@ -360,8 +360,9 @@ def encode_sections(
         )
     if c.view_descriptors is not None:
         try:
-            q = quantize_descriptors(c.view_descriptors, options.descriptor_precision)
-            views = BakedDescriptors(q.values, q.scales, c.view_landmark_ids)
+            views = quantize_descriptors(
+                c.view_descriptors, options.descriptor_precision, c.view_landmark_ids
+            )
         except ValueError as e:
             raise ValueError(f"MapContents.view_descriptors: {e}") from e
     try:

@@ -90,16 +90,19 @@ def to_fp16(x: np.ndarray, name: str) -> np.ndarray:
     return h
 
 
-def quantize_descriptors(desc: np.ndarray, precision: Precision) -> BakedDescriptors:
-    """Store (N, D) float descriptors as fp32, fp16, or int8 with per-vector scale."""
+def quantize_descriptors(
+    desc: np.ndarray, precision: Precision, landmark_ids: np.ndarray | None = None
+) -> BakedDescriptors:
+    """Store (N, D) float descriptors as fp32, fp16, or int8 with per-vector scale;
+    ``landmark_ids``: whose rows they are (view descriptors only)."""
     d = _finite(desc, "descriptors", 2).astype(np.float32)
     if precision == "fp32":
-        return BakedDescriptors(d)
+        return BakedDescriptors(d, landmark_ids=landmark_ids)
     if precision == "fp16":
-        return BakedDescriptors(to_fp16(d, "descriptors"))
+        return BakedDescriptors(to_fp16(d, "descriptors"), landmark_ids=landmark_ids)
     if precision == "int8":
         scale = (np.abs(d).max(axis=1) / 127.0).astype(np.float32)
         safe = np.where(scale > 0, scale, 1.0)[:, None]
         q = np.clip(np.rint(d / safe), -127, 127).astype(np.int8)
-        return BakedDescriptors(q, scale)
+        return BakedDescriptors(q, scale, landmark_ids)
     raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")

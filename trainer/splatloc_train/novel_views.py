@@ -58,7 +58,7 @@ class NovelViewConfig:
     this share of its distance (0.5: twice as close). Their descriptors are not
     merged: each is kept beside the landmark's own (map section
     ``view_descriptors``), and a query matches the landmark by the more similar.
-    Room viewpoint split, 5cm/5deg: 117 -> 127 of 150 right, 0 wrong (README,
+    Room viewpoint split, 5cm/5deg: 117 -> 126 of 150 right, 0 -> 1 wrong (README,
     "Decisions"). Merging a close-up into the mean instead (a camera halfway in,
     its focal length halved) lost 3 frames."""
     weight: float = 0.5
