@@ -52,8 +52,8 @@ def test_warp_twice_as_close_magnifies_without_holes():
 def test_virtual_poses_orbit_the_looked_at_point():
     T = look_at(np.array([0.0, 0.0, 1.5]), np.array([0.0, 3.0, 1.5]), UP)
     depth = np.full((60, 80), 3.0, np.float32)
-    cfg = NovelViewConfig(yaw_deg=(35.0, -35.0), close_ups=(0.5,))
-    *orbits, close = virtual_poses(T, depth, cfg)
+    cfg = NovelViewConfig(yaw_deg=(35.0, -35.0), close_ups=((0.0, 0.5), (30.0, 0.6)))
+    *orbits, close, oblique = virtual_poses(T, depth, cfg)
     target = np.array([0.0, 3.0, 1.5])
     for P in orbits:
         assert np.linalg.norm(P[:3, 3] - target) == pytest.approx(3.0)
@@ -63,10 +63,15 @@ def test_virtual_poses_orbit_the_looked_at_point():
     # the close-up: halfway along the keyframe's own line of sight
     np.testing.assert_allclose(close[:3, 3], [0.0, 1.5, 1.5], atol=1e-12)
     np.testing.assert_allclose(close[:3, :3], T[:3, :3], atol=1e-12)
+    # the oblique close-up: 30 degrees round, at 0.6 of the distance, still centred
+    assert np.linalg.norm(oblique[:3, 3] - target) == pytest.approx(1.8)
+    ray = (target - oblique[:3, 3]) / 1.8
+    assert ray @ oblique[:3, 2] == pytest.approx(1.0)
+    assert np.degrees(np.arccos(ray @ T[:3, 2])) == pytest.approx(30.0)
     blank = np.zeros((60, 80), np.float32)
     on = NovelViewConfig()
     assert on.yaw_deg == NOVEL_VIEW_YAWS and on.close_ups == CLOSE_UPS  # defaults
-    assert virtual_poses(T, blank, on) == [None, None, None]
+    assert virtual_poses(T, blank, on) == [None] * 5
     down = look_at(np.array([0.0, 0.0, 1.5]), np.array([0.0, 0.0, 0.0]), [0, 1, 0])
     assert virtual_poses(down, depth, on)[:2] == [None, None]
     off = NovelViewConfig(yaw_deg=(), close_ups=())
@@ -85,8 +90,9 @@ def test_merge_keeps_unseen_landmarks_and_unit_norm():
         NovelViewConfig(yaw_deg=(95.0,))
     with pytest.raises(ValueError, match="weight"):
         NovelViewConfig(weight=0.0)
-    for bad in ((1.0,), (0.0,), (float("nan"),)):
-        with pytest.raises(ValueError, match="close_ups must be distance shares"):
+    for bad in (((0.0, 1.0),), ((0.0, 0.0),), ((float("nan"), 0.5),), ((95.0, 0.5),),
+                (0.5,), ((0.5,),)):  # fmt: skip
+        with pytest.raises(ValueError, match="close_ups must be"):
             NovelViewConfig(close_ups=bad)
 
 
@@ -94,9 +100,10 @@ def test_merge_keeps_unseen_landmarks_and_unit_norm():
     "cfg",
     [
         NovelViewConfig(yaw_deg=(30.0,), close_ups=()),
-        NovelViewConfig(yaw_deg=(), close_ups=(0.5,)),  # twice as close
+        NovelViewConfig(yaw_deg=(), close_ups=((0.0, 0.5),)),  # twice as close
+        NovelViewConfig(yaw_deg=(), close_ups=((30.0, 0.6),)),  # oblique close-up
     ],
-    ids=["orbit", "close-up"],
+    ids=["orbit", "close-up", "oblique-close-up"],
 )
 def test_warped_view_descriptors_approach_the_real_view(cfg):
     from splatloc_train.features.aliked import Aliked

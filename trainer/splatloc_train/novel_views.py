@@ -4,7 +4,8 @@ ALIKED is neither viewpoint- nor scale-invariant, and the fused descriptor of a
 landmark is the mean over the keyframes' own viewpoints: a query 30-45 degrees off
 every keyframe matches it poorly. Each keyframe's RGB-D can therefore be re-rendered
 from virtual cameras orbiting the point it looks at (``NOVEL_VIEW_YAWS``: 35 degrees
-to either side) and from a camera twice as close (``CLOSE_UPS``), ALIKED runs on
+to either side) and from cameras closer to it (``CLOSE_UPS``: twice as close
+straight on, 1.7x as close 30 degrees to either side), ALIKED runs on
 those renders, and the descriptors sampled at the landmarks each render sees are
 merged into the landmark's descriptor (orbits) or kept beside it (close-ups: the map's
 ``view_descriptors``, matched by the more similar) — a view-synthesis use of the map
@@ -39,8 +40,10 @@ from .keyframes import visible_landmarks
 _UP = np.array([0.0, 0.0, 1.0])
 NOVEL_VIEW_YAWS = (35.0, -35.0)
 """The measured setting, the default: 35 degrees either side."""
-CLOSE_UPS = (0.5,)
-"""The measured setting, the default: one close-up at half the keyframe's distance."""
+CLOSE_UPS = ((0.0, 0.5), (30.0, 0.6), (-30.0, 0.6))
+"""The measured setting, the default: (yaw_deg, distance share) of each close-up —
+one straight in at half the keyframe's distance, two 30 degrees to either side at
+0.6 of it."""
 
 
 @dataclass(frozen=True)
@@ -53,14 +56,14 @@ class NovelViewConfig:
     ``close_ups`` skips the stage. Tried and not kept (README, "Decisions"):
     pitch orbits of 25 degrees beside these, and a camera moved halfway to the
     point with its focal length halved."""
-    close_ups: tuple[float, ...] = CLOSE_UPS
-    """Virtual cameras on the line from the keyframe to the point it looks at, at
-    this share of its distance (0.5: twice as close). Their descriptors are not
-    merged: each is kept beside the landmark's own (map section
-    ``view_descriptors``), and a query matches the landmark by the more similar.
-    Room viewpoint split, 5cm/5deg: 117 -> 126 of 150 right, 0 -> 1 wrong (README,
-    "Decisions"). Merging a close-up into the mean instead (a camera halfway in,
-    its focal length halved) lost 3 frames."""
+    close_ups: tuple[tuple[float, float], ...] = CLOSE_UPS
+    """(yaw_deg, share) of each virtual camera moved towards the point the keyframe
+    looks at: orbited by ``yaw_deg`` about it, at ``share`` of the keyframe's
+    distance (0.5: twice as close). Their descriptors are not merged: each is kept
+    beside the landmark's own (map section ``view_descriptors``), and a query
+    matches the landmark by the most similar. Merging a close-up into the mean
+    instead (a camera halfway in, its focal length halved) lost 3 frames; the
+    measured choices are in README, "Decisions"."""
     weight: float = 0.5
     """Weight of each orbit's mean descriptor against the fused one (1)."""
     depth_tolerance: float = 0.05
@@ -74,10 +77,15 @@ class NovelViewConfig:
                 f"NovelViewConfig.yaw_deg must be finite angles in (-90, 90), "
                 f"got {self.yaw_deg}"
             )
-        if not all(np.isfinite(f) and 0 < f < 1 for f in self.close_ups):
+        if not all(
+            isinstance(c, tuple | list) and len(c) == 2
+            and np.isfinite(c[0]) and abs(c[0]) < 90
+            and np.isfinite(c[1]) and 0 < c[1] < 1
+            for c in self.close_ups
+        ):  # fmt: skip
             raise ValueError(
-                f"NovelViewConfig.close_ups must be distance shares in (0, 1), "
-                f"got {self.close_ups}"
+                "NovelViewConfig.close_ups must be (yaw_deg in (-90, 90), distance "
+                f"share in (0, 1)) pairs, got {self.close_ups}"
             )
         if not self.weight > 0:
             raise ValueError(f"NovelViewConfig.weight must be > 0, got {self.weight}")
@@ -87,7 +95,7 @@ class NovelViewConfig:
         """(yaw_deg, distance share) of every virtual camera: the orbits, then the
         close-ups."""
         return tuple((y, 1.0) for y in self.yaw_deg) + tuple(
-            (0.0, f) for f in self.close_ups
+            (float(y), float(f)) for y, f in self.close_ups
         )
 
 
@@ -141,9 +149,9 @@ def virtual_poses(
     T_wc: np.ndarray, depth: np.ndarray, config: NovelViewConfig
 ) -> list[np.ndarray | None]:
     """The cameras of ``config.views`` looking at the point the keyframe looks at:
-    orbiting it by each ``yaw_deg``, then moved towards it by each ``close_ups``
-    share (None where a view is undefined: a keyframe without valid central depth,
-    or one looking straight down or up)."""
+    orbiting it by each ``yaw_deg``, then orbited and moved towards it by each
+    ``close_ups`` pair (None where a view is undefined: a keyframe without valid
+    central depth, or one looking straight down or up)."""
     h, w = depth.shape
     centre = depth[h // 3 : 2 * h // 3, w // 3 : 2 * w // 3]
     if not np.any(centre > 0):

@@ -1,6 +1,7 @@
 """Stage ``novel_views`` (on by default): each keyframe re-rendered from virtual
 cameras 35 degrees to either side, whose descriptors of the landmarks are merged
-into theirs, and from one twice as close, whose are kept beside them
+into theirs, and from closer ones (``NovelViewConfig.close_ups``), whose are kept
+beside them
 (:mod:`splatloc_train.novel_views`)."""
 
 from __future__ import annotations
