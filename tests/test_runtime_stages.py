@@ -245,6 +245,20 @@ def test_guided_matching_picks_the_best_nearby_landmark():
         q2, np.array([[12, 10], [12, 11]], np.float32), lm, luv, radius_px=5.0
     )
     assert qi.tolist() == [0] and li.tolist() == [1]
+    # a keypoint near landmarks 0 and 1 that only landmark 0's view row resembles:
+    # with the view layer it takes 0, its similarity the view row's
+    odd = unit(np.eye(1, 8, 6, dtype=np.float32))
+    view = np.zeros_like(lm)
+    view[0] = odd[0]
+    quv0 = np.array([[11, 10]], np.float32)
+    _, li, _ = match_guided(odd, quv0, lm, luv, radius_px=5.0, min_similarity=0.5)
+    assert li.tolist() == []
+    _, li, sim = match_guided(
+        odd, quv0, lm, luv, radius_px=5.0, min_similarity=0.5, views=[view]
+    )
+    assert li.tolist() == [0] and sim[0] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="views must be"):
+        match_guided(odd, quv0, lm, luv, radius_px=5.0, views=[view[:2]])
 
 
 def _pairs_dense(a, b, radius):

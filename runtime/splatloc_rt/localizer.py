@@ -887,7 +887,7 @@ class Localizer:
             return _failed(
                 "no landmarks visible from the retrieved keyframes or the prior", facts
             )
-        lm_desc, qi, li = self._match(desc, ids, timer)
+        lm_desc, views, qi, li = self._match(desc, ids, timer)
         facts.update(num_candidates=len(ids), num_matches=len(qi))
         if len(qi) < self.options.min_inliers:
             return _failed(
@@ -895,7 +895,7 @@ class Localizer:
                 f"{self.options.min_inliers}: an unmapped or textureless view",
                 facts,
             )
-        pnp, pq, pl = self._pose(kp, desc, lm_desc, ids, cam, qi, li, timer)
+        pnp, pq, pl = self._pose(kp, desc, lm_desc, views, ids, cam, qi, li, timer)
         facts["num_matches"] = len(pq)
         with timer.stage("accept"):
             verdict = assess(
@@ -926,11 +926,12 @@ class Localizer:
 
     def _match(
         self, desc: np.ndarray, ids: np.ndarray, timer: _Timer
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(candidates' descriptors, query indices, candidate indices): the
-        nearest-neighbour matches best first, as PROSAC samples them
-        (``LocalizerOptions.prosac_order``). A candidate with view descriptors in
-        the map (virtual close-ups) matches by the most similar of its own."""
+    ) -> tuple[np.ndarray, list[np.ndarray], np.ndarray, np.ndarray]:
+        """(candidates' descriptors, their view descriptor layers, query indices,
+        candidate indices): the nearest-neighbour matches best first, as PROSAC
+        samples them (``LocalizerOptions.prosac_order``). A candidate with view
+        descriptors in the map (virtual close-ups) matches by the most similar of
+        its own."""
         o = self.options
         with timer.stage("decode"):
             lm_desc = self._descriptors(ids)
@@ -946,9 +947,9 @@ class Localizer:
             )
             quality = m.margin if o.prosac_order == "margin" else m.similarity
             order = np.argsort(-quality, kind="stable")
-        return lm_desc, m.query[order], m.landmark[order]
+        return lm_desc, views, m.query[order], m.landmark[order]
 
-    def _pose(self, kp, desc, lm_desc, ids, cam, qi, li, timer):
+    def _pose(self, kp, desc, lm_desc, views, ids, cam, qi, li, timer):
         """(pose, query indices, candidate indices): PnP on the matches; from a pose
         with ``min_inliers`` inliers, guided re-matching (``guided_radius_px``) and
         the better of the two poses with its matches."""
@@ -957,7 +958,9 @@ class Localizer:
             pnp = estimate_pose(kp[qi], self._xyz[ids[li]], cam, self._pose_pnp)
         if o.guided_radius_px > 0 and pnp.success and pnp.num_inliers >= o.min_inliers:
             with timer.stage("guided"):
-                pnp, qi, li = self._guided(pnp, qi, li, kp, desc, lm_desc, ids, cam)
+                pnp, qi, li = self._guided(
+                    pnp, qi, li, kp, desc, lm_desc, views, ids, cam
+                )
         return pnp, qi, li
 
     def _candidates(
@@ -992,7 +995,7 @@ class Localizer:
             ids = limit(ids, prio, n_cand) if len(ids) else ids
         return retrieved, ids
 
-    def _guided(self, pnp, qi, li, kp, desc, lm_desc, ids, cam):
+    def _guided(self, pnp, qi, li, kp, desc, lm_desc, views, ids, cam):
         """Re-match with the first pose's projections, refine that pose on the new
         matches (Levenberg-Marquardt, :func:`.pnp.refine_pose`); keep the result
         whose inliers hold more distinct landmarks. A wrong first pose finds few
@@ -1004,7 +1007,8 @@ class Localizer:
         landmark, and counting each made the first pose win against guided support
         that was larger (apartment test frame 33, novel-view map: 405 first-round
         inliers on 339 landmarks against 391 guided; its inlier ratio of 0.26, over
-        all 1536 matches, then failed the confidence model)."""
+        all 1536 matches, then failed the confidence model). Similarity is the
+        first round's: the most similar of a landmark's descriptors (``views``)."""
         o = self.options
         T = pnp.cam_from_world
         pc = self._xyz[ids].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
@@ -1016,6 +1020,7 @@ class Localizer:
             uv,
             radius_px=o.guided_radius_px,
             min_similarity=o.min_similarity,
+            views=views,
         )
         order = np.argsort(-gsim, kind="stable")
         gq, gl = gq[order], gl[order]

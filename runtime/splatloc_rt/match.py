@@ -66,10 +66,8 @@ def match_descriptors(
         none = np.zeros(0, np.float32)
         return Matches(empty, empty, none, none)
     sim = q @ lm.T
-    for v in views:
-        if np.shape(v) != lm.shape:
-            raise ValueError(f"views must be {lm.shape} like landmarks: {np.shape(v)}")
-        np.maximum(sim, q @ np.asarray(v, np.float32).T, out=sim)
+    for v in _layers(views, lm.shape):
+        np.maximum(sim, q @ v.T, out=sim)
     rows = np.arange(len(q))
     nn = np.argmax(sim, axis=1)
     best = sim[rows, nn]
@@ -88,6 +86,15 @@ def match_descriptors(
     return Matches(qi, nn[qi].astype(np.int64), best[qi], best[qi] - second[qi])
 
 
+def _layers(views, shape: tuple[int, ...]) -> list[np.ndarray]:
+    """The view descriptor layers as float32, each checked to be ``shape``."""
+    out = [np.asarray(v, np.float32) for v in views]
+    for v in out:
+        if v.shape != shape:
+            raise ValueError(f"views must be {shape} like landmarks: {v.shape}")
+    return out
+
+
 def match_guided(
     query: np.ndarray,
     query_uv: np.ndarray,
@@ -96,11 +103,14 @@ def match_guided(
     *,
     radius_px: float,
     min_similarity: float = 0.0,
+    views: list[np.ndarray] | tuple[np.ndarray, ...] = (),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pose-guided matching: each query keypoint takes the most similar landmark
     among those projecting within ``radius_px`` of it (projections from a first
     pose estimate; NaN rows = behind the camera). Returns (query idx, landmark idx,
     similarity), at most one landmark per keypoint and one keypoint per landmark.
+    ``views`` as in :func:`match_descriptors`: a pair's similarity is the largest
+    over the landmark's descriptors.
     """
     q = np.asarray(query, np.float32)
     lm = np.asarray(landmarks, np.float32)
@@ -115,6 +125,8 @@ def match_guided(
     if len(qi) == 0:
         return empty, empty, np.zeros(0, np.float32)
     sim = np.einsum("nd,nd->n", q[qi], lm[li])
+    for v in _layers(views, lm.shape):
+        np.maximum(sim, np.einsum("nd,nd->n", q[qi], v[li]), out=sim)
     keep = sim >= min_similarity
     qi, li, sim = qi[keep], li[keep], sim[keep]
     # best landmark per keypoint, then best keypoint per landmark
