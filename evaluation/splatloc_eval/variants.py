@@ -21,7 +21,7 @@ class Variant:
     """"saliency" (Algorithm 1) or "uniform" random subsampling."""
     descriptors: str = "baked"
     """Export mode: baked / decoder."""
-    precision: str = "fp16"
+    precision: str = "int8"
     """Baked descriptor storage."""
     baked_from: str = "fused"
     """Baked from the fused volume, the distilled field or the Gaussians' alpha-
@@ -64,20 +64,22 @@ class Variant:
 ALL = 10**9
 
 VARIANTS_FULL = (
-    Variant("SplatLoc-rt (ours)", "saliency landmarks, fused descriptors, fp16"),
+    Variant(
+        "SplatLoc-rt (ours)", "saliency landmarks, fused descriptors, int8 + scale"
+    ),
     Variant(
         "ours, no close-ups",
         "as ours, the map without its close-up descriptors (the keyframes "
-        "re-rendered twice as close; splatloc-export --no-close-ups)",
+        "re-rendered closer; splatloc-export --no-close-ups)",
         close_ups=False,
     ),
     Variant(
         "ours, no novel views",
         "as ours, without the descriptors of the keyframes re-rendered 35° to "
-        "either side and twice as close (splatloc-train --no-novel-views)",
+        "either side and closer (splatloc-train --no-novel-views)",
         novel_views=False,
     ),
-    Variant("ours, int8", "as ours, descriptors int8 + scale", precision="int8"),
+    Variant("ours, fp16", "as ours, descriptors fp16", precision="fp16"),
     Variant(
         "ours, field baked",
         "descriptors baked from the distilled field",

@@ -53,8 +53,10 @@ class ExportConfig:
     descriptors: DescriptorMode = "baked"
     """Landmark descriptors pre-decoded into the map ("baked"), the field shipped as
     an ONNX decoder the runtime evaluates ("decoder"), or both."""
-    precision: Precision = "fp16"
-    """Storage of baked descriptors."""
+    precision: Precision = "int8"
+    """Storage of baked descriptors (int8: one byte per value and a float32 scale
+    per row). On the room demo fp16 gave the same accuracy in a map 1.07 MB
+    larger (README, "Decisions")."""
     baked_from: BakedFrom = "fused"
     """Baked descriptors from the fused feature volume at the landmarks, merged with
     the workspace's novel views when it has them (default: on the room 98.0 %

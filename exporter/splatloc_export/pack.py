@@ -118,7 +118,7 @@ class MapContents:
 class PackOptions:
     """How to store the contents."""
 
-    descriptor_precision: Precision = "fp16"
+    descriptor_precision: Precision = "int8"
     """Baked descriptors as "fp32", "fp16" or "int8" (per-vector scale)."""
     global_precision: Literal["fp32", "fp16"] = "fp16"
     """Keyframe global descriptors as "fp32" or "fp16"."""
