@@ -344,11 +344,50 @@ def test_reader_names_the_corrupted_section(small):
 
 
 def test_reader_refuses_a_map_for_a_newer_reader(small):
-    data = assemble(encode_sections(small), min_reader_version="1.2.0")
-    with pytest.raises(MapFormatError, match=r"needs reader version >= 1\.2\.0"):
+    data = assemble(encode_sections(small), min_reader_version="1.3.0")
+    with pytest.raises(MapFormatError, match=r"needs reader version >= 1\.3\.0"):
         MapFile.from_bytes(data)
     newer_minor = assemble(encode_sections(small), schema_version="1.4.2")
     assert MapFile.from_bytes(newer_minor).schema_version == "1.4.2"
+
+
+def test_visibility_ids_are_16_bit_when_they_fit(small):
+    """Ids < 65536 are stored as uint16 (half the bytes, a 1.2.0 reader); larger
+    maps keep uint32 and stay readable by 1.0 readers. Both read back exactly."""
+    m = MapFile.from_bytes(pack_map(small))
+    assert m.min_reader_version == "1.2.0"
+    assert m.keyframes.visible_indices.dtype == np.uint16
+    np.testing.assert_array_equal(
+        m.keyframes.visible_indices, small.keyframes.visible_indices
+    )
+    big = synthetic_contents(3, n=70_000, d=8, k=3, clusters=2, model_bytes=512)
+    assert big.keyframes.visible_indices.max() >= 2**16  # rng draws over 70k ids
+    m = MapFile.from_bytes(pack_map(big, PackOptions("fp16")))
+    assert m.min_reader_version == "1.0.0"
+    assert m.keyframes.visible_indices.dtype == np.uint32
+    np.testing.assert_array_equal(
+        m.keyframes.visible_indices, big.keyframes.visible_indices
+    )
+
+
+@pytest.mark.parametrize("stored", ["both", "neither"])
+def test_reader_needs_exactly_one_visibility_field(small, monkeypatch, stored):
+    from splatloc_export import pack as packer
+
+    fb = packer.fb
+    short = fb.KeyframesAddVisibleIndicesU16
+
+    def add(b, vec):  # the writer's u16 call, hostile: both fields or none
+        if stored == "both":
+            short(b, vec)
+            fb.KeyframesAddVisibleIndices(b, vec)
+
+    monkeypatch.setattr(fb, "KeyframesAddVisibleIndicesU16", add)
+    data = pack_map(small)
+    with pytest.raises(
+        MapFormatError, match=f"exactly one of visible_indices.*{stored}"
+    ):
+        MapFile.from_bytes(data)
 
 
 def test_reader_rejects_out_of_range_csr_index(small):

@@ -37,6 +37,7 @@ from splatloc_rt.schema import (
     SECTIONS,
     TRAILER,
     TRAILER_MAGIC,
+    U16_READER_VERSION,
     camel,
     crc32,
     parse_version,
@@ -275,7 +276,8 @@ def _keyframes(k: Keyframes, global_precision: str) -> bytes:
     size = _vec(b, k.image_size)
     glob = _vec(b, g)
     voff = _vec(b, k.visible_offsets)
-    vidx = _vec(b, k.visible_indices)
+    short = _short_ids(k)
+    vidx = _vec(b, k.visible_indices.astype(np.uint16) if short else k.visible_indices)
     fb.KeyframesStart(b)
     fb.KeyframesAddCount(b, k.count)
     fb.KeyframesAddNameOffsets(b, offs)
@@ -291,8 +293,18 @@ def _keyframes(k: Keyframes, global_precision: str) -> bytes:
         fb.KeyframesAddGlobalPrecision(b, fb.Precision.Float32)
         fb.KeyframesAddGlobalF32(b, glob)
     fb.KeyframesAddVisibleOffsets(b, voff)
-    fb.KeyframesAddVisibleIndices(b, vidx)
+    if short:
+        fb.KeyframesAddVisibleIndicesU16(b, vidx)
+    else:
+        fb.KeyframesAddVisibleIndices(b, vidx)
     return _finish(b, fb.KeyframesEnd(b))
+
+
+def _short_ids(k: Keyframes) -> bool:
+    """Whether the visibility ids fit 16 bits: half the bytes of the keyframes'
+    largest array (room demo map: 456 -> 228 KB), for a reader >= 1.2.0."""
+    idx = k.visible_indices
+    return len(idx) == 0 or int(idx.max()) < 2**16
 
 
 def _retrieval(r: Retrieval) -> bytes:
@@ -437,7 +449,11 @@ def assemble(
 
 def pack_map(contents: MapContents, options: PackOptions | None = None) -> bytes:
     """The ``.slmap`` bytes of ``contents``; ValueError naming the bad field."""
-    return assemble(encode_sections(contents, options))
+    sections = encode_sections(contents, options)
+    short = _short_ids(contents.keyframes)
+    return assemble(
+        sections, min_reader_version=U16_READER_VERSION if short else MIN_READER_VERSION
+    )
 
 
 def write_map(

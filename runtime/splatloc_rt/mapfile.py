@@ -242,8 +242,21 @@ def _decode_keyframes(t: fb.Keyframes) -> Keyframes:
         image_size=_vec(t, "image_size", 2 * k).reshape(k, 2),
         global_descriptors=glob.view(np.float16) if suffix == "_f16" else glob,
         visible_offsets=nnz_off,
-        visible_indices=_vec(t, "visible_indices"),
+        visible_indices=_visible_indices(t),
     )
+
+
+def _visible_indices(t: fb.Keyframes) -> np.ndarray:
+    """The visibility ids, from whichever of the 32- and 16-bit fields holds them
+    (exactly one does)."""
+    wide = _vec(t, "visible_indices", required=False)
+    short = _vec(t, "visible_indices_u16", required=False)
+    if (wide is None) == (short is None):
+        raise ValueError(
+            "keyframes need exactly one of visible_indices and visible_indices_u16, "
+            f"found {'both' if wide is not None else 'neither'}"
+        )
+    return wide if short is None else short
 
 
 def _decode_retrieval(t: fb.Retrieval) -> Retrieval:

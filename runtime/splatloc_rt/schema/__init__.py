@@ -24,10 +24,13 @@ FLATC_ARGS = ("--python", "--gen-onefile")
 
 FILE_IDENTIFIER = b"SLM1"
 """Bytes 4-8 of every map; changes only with a binary-breaking schema change."""
-SCHEMA_VERSION = "1.1.0"
+SCHEMA_VERSION = "1.2.0"
 """Schema version this code writes, and the newest ``min_reader_version`` it reads."""
 MIN_READER_VERSION = "1.0.0"
-"""``min_reader_version`` written into new maps: the oldest reader that can use them."""
+"""``min_reader_version`` written into new maps: the oldest reader that can use them
+(a map whose keyframe visibility ids are 16-bit needs :data:`U16_READER_VERSION`)."""
+U16_READER_VERSION = "1.2.0"
+"""The first reader of ``Keyframes.visible_indices_u16``."""
 
 SECTIONS = (
     "scene",

@@ -429,7 +429,8 @@ class Keyframes:
     visible_offsets: np.ndarray
     """(K + 1,) uint32 CSR row starts into ``visible_indices``."""
     visible_indices: np.ndarray
-    """(nnz,) uint32 ids of the landmarks each keyframe sees."""
+    """(nnz,) uint32 ids of the landmarks each keyframe sees (uint16, as stored,
+    in a map whose ids all fit 16 bits)."""
 
     def __post_init__(self) -> None:
         names = tuple(self.names)
@@ -463,7 +464,9 @@ class Keyframes:
         if g.shape[1] < 1:
             raise ValueError("Keyframes.global_descriptors must have G >= 1 columns")
         off = _ints(self.visible_offsets, "Keyframes.visible_offsets", (k + 1,))
-        idx = _ints(self.visible_indices, "Keyframes.visible_indices", (None,))
+        idx = np.asarray(self.visible_indices)
+        if not (idx.dtype == np.uint16 and idx.ndim == 1):  # uint16: kept, no copy
+            idx = _ints(idx, "Keyframes.visible_indices", (None,))
         check_csr(off, len(idx), "Keyframes.visible_offsets")
         for name, value in [
             ("names", names),

@@ -1142,8 +1142,35 @@ class Keyframes(object):
         o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(26))
         return o == 0
 
+    # Keyframes
+    def VisibleIndicesU16(self, j):
+        o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(28))
+        if o != 0:
+            a = self._tab.Vector(o)
+            return self._tab.Get(flatbuffers.number_types.Uint16Flags, a + flatbuffers.number_types.UOffsetTFlags.py_type(j * 2))
+        return 0
+
+    # Keyframes
+    def VisibleIndicesU16AsNumpy(self):
+        o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(28))
+        if o != 0:
+            return self._tab.GetVectorAsNumpy(flatbuffers.number_types.Uint16Flags, o)
+        return 0
+
+    # Keyframes
+    def VisibleIndicesU16Length(self):
+        o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(28))
+        if o != 0:
+            return self._tab.VectorLen(o)
+        return 0
+
+    # Keyframes
+    def VisibleIndicesU16IsNone(self):
+        o = flatbuffers.number_types.UOffsetTFlags.py_type(self._tab.Offset(28))
+        return o == 0
+
 def KeyframesStart(builder):
-    builder.StartObject(12)
+    builder.StartObject(13)
 
 def KeyframesAddCount(builder, count):
     builder.PrependUint32Slot(0, count, 0)
@@ -1207,6 +1234,12 @@ def KeyframesAddVisibleIndices(builder, visibleIndices):
 
 def KeyframesStartVisibleIndicesVector(builder, numElems):
     return builder.StartVector(4, numElems, 4)
+
+def KeyframesAddVisibleIndicesU16(builder, visibleIndicesU16):
+    builder.PrependUOffsetTRelativeSlot(12, flatbuffers.number_types.UOffsetTFlags.py_type(visibleIndicesU16), 0)
+
+def KeyframesStartVisibleIndicesU16Vector(builder, numElems):
+    return builder.StartVector(2, numElems, 2)
 
 def KeyframesEnd(builder):
     return builder.EndObject()
