@@ -39,7 +39,8 @@ def e2e_workspace(e2e_scene, tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def e2e_map(e2e_workspace, tmp_path_factory):
-    """Path of the map exported (baked fp16 + decoder) from the workspace."""
+    """Path of the map exported (baked int8, the default, + decoder) from the
+    workspace."""
     from splatloc_export.export import ExportConfig, export_map
 
     out = tmp_path_factory.mktemp("e2e") / "tiny.slmap"

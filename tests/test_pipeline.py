@@ -116,9 +116,12 @@ def test_exported_map_holds_the_workspace(e2e_scene, e2e_workspace, e2e_map):
         assert m.keyframes.count == len(range(0, len(e2e_scene.train), 5))
         assert m.extractor.model_name == "aliked-n16"
         assert m.size < 8_000_000
-        # baked descriptors are the fused ones merged with the novel views'
+        # baked descriptors are the fused ones merged with the novel views', int8
+        # (the default): each value within half its row's quantization step
         merged = ws.load_arrays("landmark_views")["descriptors"].astype(np.float32)
-        np.testing.assert_allclose(m.descriptors.decode(), merged, atol=1e-3)
+        assert m.descriptors.precision == "int8"
+        step = m.descriptors.scales[:, None]
+        assert np.all(np.abs(m.descriptors.decode() - merged) <= 0.5 * step + 1e-7)
 
 
 def test_decoder_graph_matches_the_field(e2e_workspace, e2e_map):
@@ -256,7 +259,7 @@ def test_gaussian_stages_feed_learned_scores_and_alpha_maps(
     assert not np.array_equal(lm["point_index"], base["point_index"])  # other Sig
     for kind in ("alpha", "alpha-rendered"):
         out = tmp_path / f"{kind}.slmap"
-        export_map(ws_path, out, ExportConfig(baked_from=kind))
+        export_map(ws_path, out, ExportConfig(baked_from=kind, precision="fp32"))
         with MapFile.open(out) as m:
             d = m.descriptors.decode()
         assert d.shape == lm["descriptors"].shape
