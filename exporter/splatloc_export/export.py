@@ -68,8 +68,8 @@ class ExportConfig:
     ("alpha-rendered")."""
     close_ups: bool = True
     """Pack the workspace's close-up descriptors (stage ``novel_views``) with the
-    fused ones as section ``view_descriptors``: room demo map 3.65 -> 4.60 MB,
-    viewpoint split 117 -> 126 of 150 right (README, "Decisions"). Only beside
+    fused ones as section ``view_descriptors``: room demo map (int8) 2.80 -> 4.37
+    MB, viewpoint split 111 -> 129 of 150 right (README, "Decisions"). Only beside
     descriptors baked from the fused volume, whose pipeline made them."""
     extractor_size: tuple[int, int] | None = None
     """(width, height) of the extractor graph; None = the keyframes' image size."""
