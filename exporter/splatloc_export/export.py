@@ -55,8 +55,8 @@ class ExportConfig:
     an ONNX decoder the runtime evaluates ("decoder"), or both."""
     precision: Precision = "int8"
     """Storage of baked descriptors (int8: one byte per value and a float32 scale
-    per row). On the room demo fp16 gave the same accuracy in a map 1.07 MB
-    larger (README, "Decisions")."""
+    per row). Room demo: fp16 6.42 MB against int8 4.37 MB, both 100 % on the test
+    split and 129 of 150 viewpoint frames at 5cm/5deg (README, "Decisions")."""
     baked_from: BakedFrom = "fused"
     """Baked descriptors from the fused feature volume at the landmarks, merged with
     the workspace's novel views when it has them (default: on the room 98.0 %
