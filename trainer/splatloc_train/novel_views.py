@@ -46,6 +46,11 @@ one straight in at half the keyframe's distance, two 30 degrees to either side a
 0.6 of it."""
 
 
+def _yaw_ok(a: float) -> bool:
+    """An orbit angle the virtual camera can take: finite, within (-90, 90)."""
+    return bool(np.isfinite(a) and abs(a) < 90)
+
+
 @dataclass(frozen=True)
 class NovelViewConfig:
     """Which virtual views each keyframe is rendered from, and how they merge."""
@@ -72,14 +77,13 @@ class NovelViewConfig:
     """Landmarks within this many pixels of a disocclusion hole are not sampled."""
 
     def __post_init__(self) -> None:
-        if not all(np.isfinite(a) and abs(a) < 90 for a in self.yaw_deg):
+        if not all(_yaw_ok(a) for a in self.yaw_deg):
             raise ValueError(
                 f"NovelViewConfig.yaw_deg must be finite angles in (-90, 90), "
                 f"got {self.yaw_deg}"
             )
         if not all(
-            isinstance(c, tuple | list) and len(c) == 2
-            and np.isfinite(c[0]) and abs(c[0]) < 90
+            isinstance(c, tuple | list) and len(c) == 2 and _yaw_ok(c[0])
             and np.isfinite(c[1]) and 0 < c[1] < 1
             for c in self.close_ups
         ):  # fmt: skip
