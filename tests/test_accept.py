@@ -4,6 +4,7 @@ evaluation's arithmetic (splatloc_eval.rejection), and must-reject frames end to
 import numpy as np
 import pytest
 
+from splatloc_eval.evaluate import SimulatedImu
 from splatloc_eval.rejection import (
     KINDS,
     OTHER,
@@ -23,6 +24,8 @@ from splatloc_rt.accept import (
     assess,
     confidence_of,
     exposure_reason,
+    level_down,
+    unit_gravity,
 )
 from splatloc_rt.camera import Camera
 from splatloc_rt.geometry import invert_pose, make_pose
@@ -366,3 +369,102 @@ def test_rejection_summary_reproduces_the_localizer(loc, e2e_scene):
     assert op["accepted"] == s["new"]["accepted"] == sum(f["success"] for f in frames)
     assert s["must_reject"]["all"]["new"]["n"] == len(KINDS)
     assert s["legacy"]["accepted"] >= s["new"]["accepted"]
+
+
+def _level_poses(headings_deg, pitch_deg=0.0, roll_deg=0.0):
+    """Camera-to-world poses in a z-up world: level (x axis horizontal) at each
+    heading, pitched and rolled by the given angles (scalars or per pose)."""
+    n = len(headings_deg)
+    out = np.tile(np.eye(4), (n, 1, 1))
+    for k, (h, p, r) in enumerate(
+        zip(
+            np.radians(headings_deg),
+            np.radians(np.broadcast_to(pitch_deg, n)),
+            np.radians(np.broadcast_to(roll_deg, n)),
+            strict=True,
+        )
+    ):
+        base = np.array(  # columns: x right, y down, z forward
+            [[np.sin(h), 0, np.cos(h)], [-np.cos(h), 0, np.sin(h)], [0, -1, 0]]
+        )
+        pitch = np.array(
+            [[1, 0, 0], [0, np.cos(p), -np.sin(p)], [0, np.sin(p), np.cos(p)]]
+        )
+        roll = np.array(
+            [[np.cos(r), -np.sin(r), 0], [np.sin(r), np.cos(r), 0], [0, 0, 1]]
+        )
+        out[k, :3, :3] = base @ pitch @ roll
+        out[k, :3, 3] = [0.1 * k, 0.0, 1.2]
+    return out
+
+
+def test_level_down_finds_gravity_from_level_keyframes():
+    rng = np.random.default_rng(5)
+    heads = rng.uniform(0, 360, 40)
+    T = _level_poses(heads, rng.uniform(-40, 40, 40))  # any pitch, no roll
+    down, why = level_down(T)
+    assert why == "" and np.allclose(down, [0, 0, -1], atol=1e-9)
+    wobbly = _level_poses(heads, rng.uniform(-40, 40, 40), rng.uniform(-3, 3, 40))
+    down, _ = level_down(wobbly)
+    assert np.degrees(np.arccos(-down[2])) < 1.0
+    # one heading (pitch only), rolled keyframes, too few: no down, and why
+    assert "one way" in level_down(_level_poses(np.zeros(10), np.arange(10.0)))[1]
+    assert "not held level" in level_down(_level_poses(heads, 0.0, 30.0))[1]
+    assert "too few" in level_down(_level_poses([0.0, 90.0]))[1]
+    assert level_down(_level_poses(heads, 0.0, 30.0))[0] is None
+
+
+def _gravity_case():
+    """A clean pose of :func:`_pose_at` (level) and keyframes that fix down."""
+    rng = np.random.default_rng(6)
+    T = _pose_at(0.0)
+    xyz = _scene_points(rng, 300)
+    p2 = _project(T, xyz) + rng.normal(0, 0.3, (300, 2))
+    poses = np.r_[invert_pose(T)[None], _level_poses(np.arange(0.0, 360.0, 45.0))]
+    kf = KeyframeIndex.from_poses(poses, np.r_[0, np.full(len(poses), 300)], np.arange(300))
+    return p2, xyz, kf
+
+
+def test_the_gravity_rule_rejects_a_pose_rolled_off_the_measured_gravity():
+    p2, xyz, kf = _gravity_case()
+    lid = np.arange(300)
+    _, level = _judge(p2, lid, xyz, keyframes=kf, gravity=np.array([0.0, 1.0, 0.0]))
+    assert level.reason == "" and level.evidence["gravity_deg"] < 0.5
+    # the device says it is held in portrait (gravity along +x): the level pose
+    # that the matches give is 90 deg off it
+    _, rolled = _judge(p2, lid, xyz, keyframes=kf, gravity=np.array([1.0, 0.0, 0.0]))
+    assert "tilts 90 deg from the measured gravity" in rolled.reason
+    assert abs(rolled.evidence["gravity_deg"] - 90) < 0.5
+    tol = AcceptConfig(min_confidence=0.0, max_gravity_deg=95.0)
+    _, loose = _judge(p2, lid, xyz, tol, keyframes=kf, gravity=np.array([1.0, 0, 0]))
+    assert loose.reason == ""
+    # no gravity, or keyframes that leave down unknown: no rule, no evidence
+    one = KeyframeIndex.from_poses(
+        invert_pose(_pose_at(0.0))[None], np.array([0, 300]), lid
+    )
+    for kw in ({"keyframes": kf}, {"keyframes": one, "gravity": np.array([1.0, 0, 0])}):
+        _, v = _judge(p2, lid, xyz, **kw)
+        assert v.reason == "" and "gravity_deg" not in v.evidence
+
+
+@pytest.mark.parametrize(
+    "bad", [(0, 0, 0), (1.0, 2.0), (np.nan, 1, 0), (np.inf, 0, 0), "down"]
+)
+def test_bad_gravity_is_named(bad):
+    with pytest.raises(ValueError, match="gravity must be a finite, nonzero 3-vector"):
+        unit_gravity(bad)
+    np.testing.assert_allclose(unit_gravity([0, 2.0, 0]), [0, 1, 0])
+    assert unit_gravity(None) is None
+
+
+def test_the_simulated_imu_tilts_the_true_gravity_by_its_noise():
+    T_wc = invert_pose(_pose_at(0.0))  # level: gravity is the image's down
+    np.testing.assert_allclose(SimulatedImu(0.0)(T_wc), [0, 1, 0], atol=1e-12)
+    imu = SimulatedImu(2.0)
+    for _ in range(5):
+        g = imu(T_wc)
+        assert abs(np.linalg.norm(g) - 1) < 1e-12
+        assert abs(np.degrees(np.arccos(g[1])) - 2.0) < 1e-9
+    for bad in (-1.0, 90.0, np.nan):
+        with pytest.raises(ValueError, match="IMU noise"):
+            SimulatedImu(bad)

@@ -49,6 +49,31 @@ VIEW_COLUMNS = [
 """Columns of the viewpoint-bin table (``frames``: feasible frames of the bin)."""
 
 
+WORLD_DOWN = np.array([0.0, 0.0, -1.0])
+"""Gravity in the world of every generated scene and of Replica (z up)."""
+
+
+class SimulatedImu:
+    """The gravity a device's IMU reports at a ground-truth pose: the world's
+    :data:`WORLD_DOWN` in the camera's axes, tilted by ``noise_deg`` about a random
+    horizontal axis (seeded: the same tilts on every run). Phones' gravity is good
+    to about a degree; the map's own down (``splatloc_rt.accept.level_down``) is
+    estimated from its keyframes and is not this vector."""
+
+    def __init__(self, noise_deg: float, seed: int = 0):
+        if not (np.isfinite(noise_deg) and 0 <= noise_deg < 90):
+            raise ValueError(f"IMU noise must be in [0, 90) degrees, got {noise_deg}")
+        self.noise_deg = float(noise_deg)
+        self._rng = np.random.default_rng(seed)
+
+    def __call__(self, T_wc: np.ndarray) -> np.ndarray:
+        g = np.asarray(T_wc, np.float64)[:3, :3].T @ WORLD_DOWN
+        axis = np.cross(g, self._rng.normal(size=3))
+        axis /= np.linalg.norm(axis)
+        a = np.radians(self.noise_deg)  # Rodrigues; axis is perpendicular to g
+        return g * np.cos(a) + np.cross(axis, g) * np.sin(a)
+
+
 def evaluate_sequence(
     localizer,
     sequence: Sequence,
@@ -56,19 +81,22 @@ def evaluate_sequence(
     video: bool = False,
     frame_ms: float = 33.3,
     progress: bool = True,
+    imu: SimulatedImu | None = None,
 ) -> tuple[list[dict], dict]:
     """Localize each frame of ``sequence`` with anything that has
-    ``localize(image, camera) -> LocalizeResult`` (our Localizer, a baseline);
-    returns (per-frame records, summary)."""
+    ``localize(image, camera, gravity=None) -> LocalizeResult`` (our Localizer, a
+    baseline), with ``imu``'s gravity when given (frames without ground truth get
+    none); returns (per-frame records, summary)."""
     from splatloc_rt.cli_support import progress as progress_bar
 
     records = []
     for i in progress_bar(range(len(sequence)), desc="localize", disable=not progress):
         f = sequence[i]
+        g = imu(f.T_wc) if imu is not None and f.valid else None
         if video:
-            res = localizer.localize_for_video(f.rgb, f.camera, i * frame_ms)
+            res = localizer.localize_for_video(f.rgb, f.camera, i * frame_ms, g)
         else:
-            res = localizer.localize(f.rgb, f.camera)
+            res = localizer.localize(f.rgb, f.camera, g)
         rec = {
             "name": f.name,
             "success": res.success,
@@ -270,11 +298,24 @@ def main(argv: list[str] | None = None) -> int:
         help="add N must-reject frames per kind (blank, noise, blur, over- and "
         "under-exposed) made from the evaluated split's frames",
     )
+    p.add_argument(
+        "--imu-gravity",
+        type=float,
+        default=None,
+        metavar="NOISE_DEG",
+        help="pass each frame the gravity an IMU would measure at its ground-truth "
+        "pose, off by NOISE_DEG (z-up datasets: every generated scene, Replica); "
+        "must-reject frames get their source frame's",
+    )
     add_common_arguments(p)
     a = p.parse_args(argv)
     setup_logging(a)
     if a.reject_synthetic < 0:
         return fail("splatloc-eval", "--reject-synthetic must be >= 0")
+    try:
+        imu = None if a.imu_gravity is None else SimulatedImu(a.imu_gravity)
+    except ValueError as e:
+        return fail("splatloc-eval", f"--imu-gravity: {e}")
     bad = check_map_path(a.map)
     if bad:
         return fail("splatloc-eval", bad)
@@ -296,15 +337,16 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     with loc:
         records, summary = evaluate_sequence(
-            loc, seq, video=a.video, progress=not a.quiet
+            loc, seq, video=a.video, progress=not a.quiet, imu=imu
         )
+        summary["imu_gravity_deg"] = a.imu_gravity
         summary["wall_s"] = time.perf_counter() - t0
         rejects = []
         if reject_seqs or a.reject_synthetic:
             from .rejection import evaluate_must_reject, must_reject_items
 
             items = must_reject_items(seq, reject_seqs, a.reject_synthetic)
-            rejects = evaluate_must_reject(loc, items, progress=not a.quiet)
+            rejects = evaluate_must_reject(loc, items, progress=not a.quiet, imu=imu)
     summary["peak_rss_mb"] = peak_resident_bytes() / 2**20
     summary["map_bytes"] = Path(a.map).stat().st_size
     bins = score_viewpoints(records, summary, a.data, a.split)

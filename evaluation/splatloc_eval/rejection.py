@@ -78,7 +78,8 @@ def must_reject_items(seq, reject_seqs, n_synthetic: int, seed: int = 0) -> list
     ``reject_seqs`` and ``n_synthetic`` frames per :data:`KINDS` made from frames of
     ``seq`` spread over it. Each item: ``name``, ``kind``, ``camera``, ``T_wc``
     (ground truth of the source frame; None for another place and
-    :data:`CONTENTLESS` kinds) and ``load()``."""
+    :data:`CONTENTLESS` kinds), ``device_T_wc`` (where the device stood: the source
+    frame's pose, for a simulated IMU) and ``load()``."""
     items: list[dict] = []
     for src, s in reject_seqs:
         for i in range(len(s)):
@@ -88,6 +89,7 @@ def must_reject_items(seq, reject_seqs, n_synthetic: int, seed: int = 0) -> list
                     "kind": OTHER,
                     "camera": s.camera,
                     "T_wc": None,
+                    "device_T_wc": s.T_wc[i],
                     "load": (lambda s=s, i=i: s[i].rgb),
                 }
             )
@@ -103,6 +105,7 @@ def must_reject_items(seq, reject_seqs, n_synthetic: int, seed: int = 0) -> list
                         "kind": kind,
                         "camera": seq.camera,
                         "T_wc": None if kind in CONTENTLESS else seq.T_wc[i],
+                        "device_T_wc": seq.T_wc[i],
                         "load": (  # the same frame on every load
                             lambda i=i, kind=kind, key=(seed, k, j): perturb(
                                 seq[i].rgb, kind, np.random.default_rng(key)
@@ -114,18 +117,22 @@ def must_reject_items(seq, reject_seqs, n_synthetic: int, seed: int = 0) -> list
 
 
 def evaluate_must_reject(
-    localizer, items: list[dict], progress: bool = True
+    localizer, items: list[dict], progress: bool = True, imu=None
 ) -> list[dict]:
     """Localize each must-reject item; one record per item (``accepted``,
     ``confidence``, ``ambiguous``, ``reason``, evidence, and the hypothesis error
-    against the source frame's ground truth where it has one)."""
+    against the source frame's ground truth where it has one). ``imu``
+    (:class:`.evaluate.SimulatedImu`): the gravity measured where the device
+    stood."""
     from tqdm import tqdm
 
     from .evaluate import judged_fields
 
     out = []
     for it in tqdm(items, desc="must-reject", disable=not progress):
-        res = localizer.localize(it["load"](), it["camera"])
+        T = it.get("device_T_wc")
+        g = imu(T) if imu is not None and T is not None else None
+        res = localizer.localize(it["load"](), it["camera"], g)
         rec = {
             "name": it["name"],
             "kind": it["kind"],

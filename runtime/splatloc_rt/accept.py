@@ -23,7 +23,11 @@ and an ``ambiguous`` flag:
   (a pose on a twin predicts the twin's surroundings, which are not matched);
 - **retrieval agreement**: whether a retrieved keyframe is among those nearest pose A;
 - **reprojection**: mean inlier reprojection error over the RANSAC threshold (poses
-  fitted to repeated texture elsewhere leave larger residuals than right ones).
+  fitted to repeated texture elsewhere leave larger residuals than right ones);
+- **gravity** (only when the caller passes the device's measured gravity): the pose
+  must tilt the map's down direction (:func:`level_down`, from the keyframes) onto
+  the measured one within ``max_gravity_deg``; a repeated texture matched on a query
+  turned 90 deg gives poses rolled 90 deg that no other evidence here tells apart.
 
 ``confidence`` is a logistic model of that evidence (Platt scaling), fitted on
 calibration data the test sets never see (``python -m splatloc_eval.rejection fit``,
@@ -121,6 +125,10 @@ class AcceptConfig:
     confidence 0.6-0.9. No test or viewpoint frame of the room and apartment
     presets has more than 13 % (``benchmarks/bench_exposure.py``; README,
     "Rejection")."""
+    max_gravity_deg: float = 10.0
+    """Largest angle between the measured gravity and the pose's (gravity rule; a
+    right pose is within 5 deg by definition, the IMU and the map's down add a
+    few). Apartment ``--overlap low`` path: the 7 wrong poses tilt 87-92 deg."""
     grid: tuple[int, int] = (8, 6)
     """Cells (columns, rows) of the coverage grid."""
     nearest_keyframes: int = 3
@@ -151,6 +159,7 @@ class AcceptConfig:
             "ambiguity_distance_m",
             "ambiguity_angle_deg",
             "keyframe_angle_m_per_deg",
+            "max_gravity_deg",
         ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -175,6 +184,10 @@ class KeyframeIndex:
     """(K + 1,) CSR offsets into ``indices``."""
     indices: np.ndarray = field(repr=False)
     """Landmark ids each keyframe sees."""
+    down: np.ndarray | None = field(default=None, repr=False)
+    """World direction of gravity the keyframes imply (:func:`level_down`), or
+    None when they do not (``down_reason`` says why)."""
+    down_reason: str = ""
 
     @classmethod
     def from_poses(cls, T_wc, offsets, indices) -> KeyframeIndex:
@@ -185,7 +198,10 @@ class KeyframeIndex:
                 f"offsets must have one entry per keyframe + 1 ({len(T) + 1}), "
                 f"got {len(off)}"
             )
-        return cls(T[:, :3, 3].copy(), T[:, :3, 2].copy(), off, np.asarray(indices))
+        down, why = level_down(T)
+        return cls(
+            T[:, :3, 3].copy(), T[:, :3, 2].copy(), off, np.asarray(indices), down, why
+        )
 
     def nearest(self, cam_from_world: np.ndarray, k: int, m_per_deg: float):
         """Ids of the k keyframes nearest a world-to-camera pose."""
@@ -210,6 +226,67 @@ class Assessment:
     """A far-away second pose has comparable support (twin places)."""
     evidence: dict[str, float]
     """:data:`FEATURES` plus ``second_inliers``, ``second_distance_m``."""
+
+
+LEVEL_ROLL_DEG = 10.0
+"""Roll (90th percentile) beyond which a capture does not count as level."""
+MIN_HEADING_SPREAD = 0.02
+"""Second eigenvalue of the keyframes' x-axis scatter below which their headings
+are too alike to fix the down direction (0.02: about +-14 deg of heading)."""
+
+
+def level_down(T_wc: np.ndarray) -> tuple[np.ndarray | None, str]:
+    """(world unit vector of gravity, "") implied by keyframes held level, or (None,
+    why not). A level camera (a handheld capture in landscape, any pitch and heading)
+    keeps its x axis horizontal, so gravity is the direction least along the
+    keyframes' x axes (the smallest eigenvector of their scatter), pointing along
+    their y axes (image down). Needs headings that vary and rolls within
+    ``LEVEL_ROLL_DEG``. Generated room and apartment (a +-3 deg roll wobble): 1.7
+    and 1.9 deg from the true -z, because the wobble does not average out over
+    the headings; well inside ``max_gravity_deg``."""
+    T = np.asarray(T_wc, np.float64).reshape(-1, 4, 4)
+    if len(T) < 3:
+        return None, f"{len(T)} keyframes are too few to tell where down is"
+    x = T[:, :3, 0]
+    vals, vecs = np.linalg.eigh(x.T @ x / len(x))
+    down = vecs[:, 0] * (1.0 if (T[:, :3, 1] @ vecs[:, 0]).mean() >= 0 else -1.0)
+    roll = np.degrees(np.arcsin(np.clip(np.abs(x @ down), 0, 1)))
+    if vals[1] < MIN_HEADING_SPREAD:
+        return None, "the keyframes all look one way, which leaves down undecided"
+    if (r := float(np.percentile(roll, 90))) > LEVEL_ROLL_DEG:
+        return None, (
+            f"the keyframes are not held level (90 % roll within {r:.0f} deg, "
+            f"more than {LEVEL_ROLL_DEG:g})"
+        )
+    return down, ""
+
+
+def unit_gravity(gravity) -> np.ndarray | None:
+    """A measured gravity as a unit float64 3-vector (None stays None), or a
+    ValueError that says what is expected."""
+    if gravity is None:
+        return None
+    try:
+        g = np.asarray(gravity, np.float64)
+    except (TypeError, ValueError):
+        g = np.zeros(0)
+    n = float(np.linalg.norm(g)) if g.shape == (3,) else 0.0
+    if not (math.isfinite(n) and n > 0):
+        raise ValueError(
+            "gravity must be a finite, nonzero 3-vector pointing down in the "
+            "camera's OpenCV axes (x right, y down, z forward; (0, 1, 0) for a "
+            f"level camera), got {np.asarray(gravity).tolist()!r}"
+        )
+    return g / n
+
+
+def gravity_tilt_deg(
+    cam_from_world: np.ndarray, gravity: np.ndarray, down: np.ndarray
+) -> float:
+    """Angle between the measured ``gravity`` (unit, camera axes) and the world
+    ``down`` seen from ``cam_from_world``."""
+    g = cam_from_world[:3, :3] @ down
+    return float(np.degrees(np.arccos(np.clip(g @ gravity, -1.0, 1.0))))
 
 
 def clipped_fractions(image: np.ndarray) -> tuple[float, float]:
@@ -273,6 +350,7 @@ def assess(
     retrieved: tuple[int, ...] | None = (),
     first_points2d: np.ndarray | None = None,
     first_landmark_ids: np.ndarray | None = None,
+    gravity: np.ndarray | None = None,
 ) -> Assessment:
     """Judge pose ``pnp`` estimated from the matches (``points2d`` (N, 2) pixels,
     ``landmark_ids`` (N,) rows of ``landmarks`` (L, 3) world points).
@@ -280,7 +358,9 @@ def assess(
     ``first_*``: the nearest-neighbour matches before guided re-matching, on which
     the second hypothesis runs (default: the same matches). ``keyframes`` enables the
     visibility evidence (without it those features read 0); ``retrieved`` None
-    means no retrieval ran (a video prior culled the landmarks).
+    means no retrieval ran (a video prior culled the landmarks). ``gravity``: the
+    measured unit gravity in camera axes, for the gravity rule (needs ``keyframes``
+    with a ``down``).
     """
     cfg = config
     n_match = len(points2d)
@@ -367,8 +447,18 @@ def assess(
     ambiguous = second >= max(cfg.min_inliers, cfg.ambiguity_ratio * n_in)
     ev["second_inliers"] = float(second)
     ev["second_distance_m"] = gap
+    tilt = None
+    if gravity is not None and keyframes is not None and keyframes.down is not None:
+        tilt = gravity_tilt_deg(T, gravity, keyframes.down)
+        ev["gravity_deg"] = tilt
     if floor:
         reason = floor
+    elif tilt is not None and tilt > cfg.max_gravity_deg:
+        reason = (
+            f"the pose tilts {tilt:.0f} deg from the measured gravity "
+            f"(max_gravity_deg {cfg.max_gravity_deg:g}): a repeated texture or a "
+            "twin fits it"
+        )
     elif ambiguous:
         reason = (
             f"ambiguous: a second pose {gap:.2f} m away has {second} inliers "

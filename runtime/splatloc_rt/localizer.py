@@ -37,6 +37,8 @@ from .accept import (
     KeyframeIndex,
     assess,
     exposure_reason,
+    gravity_tilt_deg,
+    unit_gravity,
 )
 from .camera import Camera
 from .cull import in_frustum, limit, visible_from_keyframes
@@ -152,6 +154,9 @@ class LocalizerOptions:
     """A pose far from the first with this share of its inliers (RANSAC on the
     matches the first does not explain) flags the frame ambiguous and rejects it
     (> 1 disables the test)."""
+    max_gravity_deg: float = AcceptConfig.max_gravity_deg
+    """With a measured ``gravity`` passed to ``localize``, the largest angle between
+    it and the pose's gravity (the map's down seen from the pose) accepted."""
     threads: int = 2
     """Threads for onnxruntime (intra-op) and OpenCV."""
     memory_arena: bool = True
@@ -241,6 +246,11 @@ class LocalizerOptions:
             raise ValueError(
                 "LocalizerOptions.ambiguity_ratio must be a finite number > 0 "
                 "(> 1 disables the second-hypothesis test)"
+            )
+        if not (math.isfinite(self.max_gravity_deg) and self.max_gravity_deg > 0):
+            raise ValueError(
+                "LocalizerOptions.max_gravity_deg must be a finite number > 0, got "
+                f"{self.max_gravity_deg!r}"
             )
         if not self.ransac_threshold_px > 0:
             raise ValueError("LocalizerOptions.ransac_threshold_px must be > 0")
@@ -505,6 +515,7 @@ class Localizer:
             max_reprojection_error_px=o.max_reprojection_error_px,
             min_confidence=o.min_confidence,
             ambiguity_ratio=o.ambiguity_ratio,
+            max_gravity_deg=o.max_gravity_deg,
             max_clipped_fraction=o.max_clipped_fraction,
             weights=EXTRACTOR_WEIGHTS.get(ex.model_name, DEFAULT_WEIGHTS),
         )
@@ -520,6 +531,7 @@ class Localizer:
         self._attempt_ms: deque[float] = deque(maxlen=_ATTEMPT_WINDOW)
         self._extract_ms: deque[float] = deque(maxlen=_ATTEMPT_WINDOW)
         self._warned_unreachable = False
+        self._warned_down = False
         self._prior: tuple[np.ndarray, float] | None = None
         self._tracks: Tracks | None = None
         self._witness: Tracks | None = None  # old confirmed tracks checking new ones
@@ -570,22 +582,32 @@ class Localizer:
             return self._extractor.width, self._extractor.height
 
     # ------------------------------------------------------------------ public
-    def localize(self, image: np.ndarray, camera: Camera) -> LocalizeResult:
-        """Localize one frame from scratch (retrieval, no prior)."""
+    def localize(
+        self, image: np.ndarray, camera: Camera, gravity=None
+    ) -> LocalizeResult:
+        """Localize one frame from scratch (retrieval, no prior).
+
+        ``gravity``: the device's measured gravity at this frame (ARKit, ARCore and
+        headsets give it), a 3-vector pointing down in the camera's OpenCV axes
+        (x right, y down, z forward; ``(0, 1, 0)`` for a level camera), any length.
+        A pose that tilts the map's down direction more than ``max_gravity_deg``
+        from it is rejected (:mod:`splatloc_rt.accept`); None: no such rule."""
         with self._lock:
             self._check_open()
             image, camera = self._prepare(image, camera)
-            res = self._too_clipped(image) or self._run(image, camera, prior=None)
+            g = self._gravity(gravity)
+            res = self._too_clipped(image) or self._run(image, camera, None, g)
             return self._released(res)
 
     def localize_for_video(
-        self, image: np.ndarray, camera: Camera, timestamp_ms: float
+        self, image: np.ndarray, camera: Camera, timestamp_ms: float, gravity=None
     ) -> LocalizeResult:
         """Localize a frame of a stream: the last accepted pose, if recent, culls the
         landmarks directly and retrieval is skipped; on failure it falls back to
-        retrieval. Timestamps must be finite and increase."""
+        retrieval. Timestamps must be finite and increase. ``gravity`` as in
+        :meth:`localize` (it checks tracked poses too)."""
         with self._lock:
-            return self._released(self._video(image, camera, timestamp_ms))
+            return self._released(self._video(image, camera, timestamp_ms, gravity))
 
     def _released(self, res: LocalizeResult) -> LocalizeResult:
         """With the arena off, hand the frame's freed memory back to the OS before
@@ -600,7 +622,7 @@ class Localizer:
             res, timings_ms={**res.timings_ms, "release": ms, "total": total}
         )
 
-    def _video(self, image, camera, timestamp_ms) -> LocalizeResult:
+    def _video(self, image, camera, timestamp_ms, gravity) -> LocalizeResult:
         """One frame of a stream. Confirmed tracks younger than
         ``video_refresh_frames`` give the pose alone. New tracks with a witness
         (the old tracks, after a renewal) give it when the witness agrees.
@@ -624,19 +646,20 @@ class Localizer:
         ):
             prior = self._prior[0]
         image, camera = self._prepare(image, camera)
+        g = self._gravity(gravity)
         if (clipped := self._too_clipped(image)) is not None:
             return clipped  # the tracks wait for the exposure to settle
         o, t, w = self.options, self._tracks, self._witness
         if prior is None:
             t = w = None
-        tracked, follows = self._tracked(image, camera, t) if t else (None, None)
+        tracked, follows = self._tracked(image, camera, t, g) if t else (None, None)
         if follows is not None and t.confirmed and t.age < o.video_refresh_frames:
             self._tracks = follows
             self._prior = (tracked.cam_from_world, ts)
             return tracked
         spent = tracked.timings_ms if tracked is not None else {}
         if follows is not None and w is not None:  # new tracks, old ones to check
-            seen, w_follows = self._tracked(image, camera, w)
+            seen, w_follows = self._tracked(image, camera, w, g)
             spent = _added(spent, seen.timings_ms)
             if w_follows is not None and _same_pose(
                 seen.cam_from_world, tracked.cam_from_world
@@ -644,10 +667,10 @@ class Localizer:
                 self._tracks, self._witness = replace(follows, confirmed=True), None
                 self._prior = (tracked.cam_from_world, ts)
                 return replace(tracked, timings_ms=spent)
-        res = self._run(image, camera, prior=prior)
+        res = self._run(image, camera, prior, g)
         if prior is not None and not res.success:
             first = res
-            res = self._run(image, camera, prior=None)
+            res = self._run(image, camera, None, g)
             spent = _added(spent, first.timings_ms)
             why = f"prior failed ({first.reason}), retrieval used"
             res = replace(res, reason=res.reason or why)
@@ -671,11 +694,11 @@ class Localizer:
         return res
 
     def _tracked(
-        self, image: np.ndarray, cam: Camera, t: Tracks
+        self, image: np.ndarray, cam: Camera, t: Tracks, gravity: np.ndarray | None
     ) -> tuple[LocalizeResult, Tracks | None]:
         """(the pose from tracks ``t`` followed into ``image``, the tracks it
         leaves) (:mod:`.track`), or (a failure saying why, None): too few tracks
-        left, or PnP counting too few of them as inliers."""
+        left, PnP counting too few of them as inliers, or a pose off ``gravity``."""
         o, timer = self.options, _Timer()
         with timer.stage("track"):
             g = to_gray(image)
@@ -693,6 +716,9 @@ class Localizer:
             or pnp.reprojection_error_px > o.max_reprojection_error_px
         ):
             reason = f"{pnp.num_inliers} of {n} tracks fit a pose"
+            return _failed(reason, {}, timings_ms=timer.total()), None
+        if (tilt := self._tilt(pnp.cam_from_world, gravity)) is not None:
+            reason = f"tracked pose tilts {tilt:.0f} deg from the measured gravity"
             return _failed(reason, {}, timings_ms=timer.total()), None
         keep = pnp.inlier_mask
         follows = replace(
@@ -757,6 +783,28 @@ class Localizer:
             camera = camera.scaled(w, h)
         return np.ascontiguousarray(image), camera
 
+    def _gravity(self, gravity) -> np.ndarray | None:
+        """``gravity`` as a unit float64 3-vector (None stays None); warns once when
+        the map's keyframes leave its down direction unknown, and ignores it."""
+        g = unit_gravity(gravity)
+        if g is not None and self._kf_index.down is None:
+            if not self._warned_down:
+                self._warned_down = True
+                log.warning(
+                    "gravity is ignored with this map: %s",
+                    self._kf_index.down_reason,
+                )
+            return None
+        return g
+
+    def _tilt(self, cam_from_world: np.ndarray, gravity) -> float | None:
+        """Angle (deg) of a pose off the measured gravity when over
+        ``max_gravity_deg``, else None (also without gravity)."""
+        if gravity is None:
+            return None
+        tilt = gravity_tilt_deg(cam_from_world, gravity, self._kf_index.down)
+        return tilt if tilt > self._accept.max_gravity_deg else None
+
     @property
     def _pose_pnp(self) -> PnPOptions:
         """PnP settings of the first pose under the budget."""
@@ -773,18 +821,27 @@ class Localizer:
         return _failed(reason, {}, timings_ms={"accept": ms, "total": ms})
 
     def _run(
-        self, image: np.ndarray, cam: Camera, prior: np.ndarray | None
+        self,
+        image: np.ndarray,
+        cam: Camera,
+        prior: np.ndarray | None,
+        gravity: np.ndarray | None,
     ) -> LocalizeResult:
-        """Localize a prepared frame (:meth:`_prepare`)."""
+        """Localize a prepared frame (:meth:`_prepare`, :meth:`_gravity`)."""
         timer = _Timer()
-        res = self._attempt(image, cam, prior, timer, 0.0)
+        res = self._attempt(image, cam, prior, gravity, timer)
         self._attempt_ms.append(timer.total()["total"])
         if not res.success and prior is None and not _flat(image):
-            res = self._warped(image, cam, timer, res)
+            res = self._warped(image, cam, gravity, timer, res)
         return self._finish(replace(res, timings_ms=timer.total()))
 
     def _warped(
-        self, image: np.ndarray, cam: Camera, timer: _Timer, first: LocalizeResult
+        self,
+        image: np.ndarray,
+        cam: Camera,
+        gravity: np.ndarray | None,
+        timer: _Timer,
+        first: LocalizeResult,
     ) -> LocalizeResult:
         """Every warp of ``query_warps`` (within the latency budget); the accepted
         pose with most inliers wins, unless another warp accepted a pose elsewhere
@@ -804,7 +861,7 @@ class Localizer:
                 )
                 break
             tried.append(_warp_name((angle, scale)))
-            res = self._attempt(image, cam, None, timer, angle, scale)
+            res = self._attempt(image, cam, None, gravity, timer, angle, scale)
             if res.success and scale < 1 and not self._zoom_agrees(res, scale):
                 continue
             if res.success:
@@ -867,6 +924,7 @@ class Localizer:
         image: np.ndarray,
         cam: Camera,
         prior: np.ndarray | None,
+        gravity: np.ndarray | None,
         timer: _Timer,
         angle_deg: float = 0.0,
         scale: float = 1.0,
@@ -902,7 +960,7 @@ class Localizer:
                 pnp, kp[pq], ids[pl], self._xyz, cam, self._accept, self._pnp,
                 keyframes=self._kf_index,
                 retrieved=retrieved if prior is None else None,
-                first_points2d=kp[qi], first_landmark_ids=ids[li],
+                first_points2d=kp[qi], first_landmark_ids=ids[li], gravity=gravity,
             )  # fmt: skip
         rows = np.c_[kp[pq], ids[pl], pnp.inlier_mask].astype(np.float32)
         return _judged(pnp, verdict, rows, facts, (float(angle_deg), float(scale)))

@@ -24,7 +24,13 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from splatloc_rt.accept import AcceptConfig, KeyframeIndex, assess, exposure_reason
+from splatloc_rt.accept import (
+    AcceptConfig,
+    KeyframeIndex,
+    assess,
+    exposure_reason,
+    unit_gravity,
+)
 from splatloc_rt.camera import Camera
 from splatloc_rt.localizer import LocalizeResult, LocalizerOptions
 from splatloc_rt.match import match_descriptors
@@ -336,9 +342,15 @@ class SiftLocalizer:
         """Bytes of the map arrays held (the localizer keeps no other state)."""
         return self.map.memory_bytes()
 
-    def localize(self, image: np.ndarray, camera: Camera) -> LocalizeResult:
-        """Localize one RGB (or gray) uint8 frame seen by ``camera``."""
+    def localize(
+        self, image: np.ndarray, camera: Camera, gravity=None
+    ) -> LocalizeResult:
+        """Localize one RGB (or gray) uint8 frame seen by ``camera`` (``gravity``
+        as in :meth:`splatloc_rt.Localizer.localize`: the same rule)."""
         t0 = time.perf_counter()
+        gravity = unit_gravity(gravity)
+        if self._kf_index.down is None:
+            gravity = None
         if not isinstance(camera, Camera):
             raise ValueError(
                 f"camera must be a splatloc_rt Camera (Camera.pinhole(...)), "
@@ -420,7 +432,7 @@ class SiftLocalizer:
         n_in, err = pnp.num_inliers, pnp.reprojection_error_px
         verdict = assess(
             pnp, uv[qi], pid, m.points, camera, self._accept, self._pnp,
-            keyframes=self._kf_index, retrieved=retrieved,
+            keyframes=self._kf_index, retrieved=retrieved, gravity=gravity,
         )  # fmt: skip
         reason = verdict.reason
         t = lap("accept", t)
