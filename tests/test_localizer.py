@@ -316,3 +316,24 @@ def test_ratio_test_defaults_to_the_extractors_own(loc, e2e_map):
     assert loc._accept.weights == DEFAULT_WEIGHTS != EXTRACTOR_WEIGHTS["xfeat"]
     with Localizer.from_file(e2e_map, LocalizerOptions(ratio_test=0.8)) as other:
         assert other.options.ratio_test == 0.8
+
+
+def test_a_measured_gravity_keeps_right_poses_and_rejects_rolled_ones(loc, e2e_scene):
+    # The tiny map's keyframes are level, so it knows where down is; a frame
+    # whose device says it is held in portrait cannot have the level pose the
+    # matches give.
+    f = e2e_scene.test[5]
+    down = f.T_wc[:3, :3].T @ np.array([0.0, 0.0, -1.0])  # true gravity, camera axes
+    right = loc.localize(f.rgb, f.camera, gravity=3.0 * down)  # any length
+    assert right.success, right.reason
+    assert right.evidence["gravity_deg"] < 8.0  # map's down ~5 deg off here
+    dt, _ = pose_error(right.cam_from_world, invert_pose(f.T_wc))
+    assert dt < 0.02
+    portrait = np.array([down[1], -down[0], down[2]])  # turned 90 deg in the image
+    rolled = loc.localize(f.rgb, f.camera, gravity=portrait)
+    assert not rolled.success
+    assert "from the measured gravity" in rolled.reason, rolled.reason
+    with pytest.raises(ValueError, match="gravity must be a finite, nonzero"):
+        loc.localize(f.rgb, f.camera, gravity=(0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="max_gravity_deg"):
+        LocalizerOptions(max_gravity_deg=0.0)

@@ -366,15 +366,21 @@ def probe_memory(
 ):
     """One localizer in this (fresh) process: steady resident and peak memory and
     median latency, with onnxruntime's memory arena on or off (off also hands the
-    freed heap back to the OS after each frame, as ``memory_arena=False`` does)."""
+    freed heap back to the OS after each frame, as ``memory_arena=False`` does).
+    Frames are read one at a time, as an app gets them: holding the whole set
+    (20 frames with depth, about 40 MB) counted the benchmark's data as ours."""
     seq = open_dataset(data)[split]
     idx = np.linspace(0, len(seq) - 1, min(frames, len(seq))).astype(int)
-    imgs = [seq[int(i)] for i in idx]
     base = resident_bytes()
     opts = LocalizerOptions(**{**(options or {}), "memory_arena": arena})
     with Localizer.from_file(map_path, opts) as loc:
-        loc.localize(imgs[0].rgb, imgs[0].camera)
-        ms = [loc.localize(f.rgb, f.camera).timings_ms["total"] for f in imgs]
+        ms = []
+        for n, i in enumerate([idx[0], *idx]):  # the first frame warms up
+            f = seq[int(i)]
+            res = loc.localize(f.rgb, f.camera)
+            if n:
+                ms.append(res.timings_ms["total"])
+            del f
         steady = resident_bytes()
     return {
         "memory_arena": arena,
