@@ -421,7 +421,9 @@ def _gravity_case():
     xyz = _scene_points(rng, 300)
     p2 = _project(T, xyz) + rng.normal(0, 0.3, (300, 2))
     poses = np.r_[invert_pose(T)[None], _level_poses(np.arange(0.0, 360.0, 45.0))]
-    kf = KeyframeIndex.from_poses(poses, np.r_[0, np.full(len(poses), 300)], np.arange(300))
+    kf = KeyframeIndex.from_poses(
+        poses, np.r_[0, np.full(len(poses), 300)], np.arange(300)
+    )
     return p2, xyz, kf
 
 

@@ -68,11 +68,13 @@ def test_the_tiny_map_localizes():
 def test_gravity_is_ignored_with_a_warning_where_the_map_leaves_down_unknown(caplog):
     # two keyframes cannot say where down is: the rule cannot apply, and the
     # user hears it once rather than every frame
-    with Localizer.from_bytes(map_bytes(), OPTIONS) as loc:
-        with caplog.at_level("WARNING", logger="splatloc_rt"):
-            for _ in range(2):
-                res = loc.localize(WHITE, CAMERA, gravity=(1.0, 0.0, 0.0))
-                assert res.success and "gravity_deg" not in res.evidence
+    with (
+        Localizer.from_bytes(map_bytes(), OPTIONS) as loc,
+        caplog.at_level("WARNING", logger="splatloc_rt"),
+    ):
+        for _ in range(2):
+            res = loc.localize(WHITE, CAMERA, gravity=(1.0, 0.0, 0.0))
+            assert res.success and "gravity_deg" not in res.evidence
     said = [r.message for r in caplog.records if "gravity is ignored" in r.message]
     assert len(said) == 1 and "too few to tell where down is" in said[0]
 

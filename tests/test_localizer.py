@@ -6,6 +6,7 @@ import sys
 import textwrap
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
@@ -320,8 +321,8 @@ def test_ratio_test_defaults_to_the_extractors_own(loc, e2e_map):
 
 def test_a_measured_gravity_keeps_right_poses_and_rejects_rolled_ones(loc, e2e_scene):
     # The tiny map's keyframes are level, so it knows where down is; a frame
-    # whose device says it is held in portrait cannot have the level pose the
-    # matches give.
+    # whose device says it is pitched 40 deg more than the pose the matches give
+    # cannot have that pose (a pitch, unlike a roll, turns nothing in the image).
     f = e2e_scene.test[5]
     down = f.T_wc[:3, :3].T @ np.array([0.0, 0.0, -1.0])  # true gravity, camera axes
     right = loc.localize(f.rgb, f.camera, gravity=3.0 * down)  # any length
@@ -329,11 +330,32 @@ def test_a_measured_gravity_keeps_right_poses_and_rejects_rolled_ones(loc, e2e_s
     assert right.evidence["gravity_deg"] < 8.0  # map's down ~5 deg off here
     dt, _ = pose_error(right.cam_from_world, invert_pose(f.T_wc))
     assert dt < 0.02
-    portrait = np.array([down[1], -down[0], down[2]])  # turned 90 deg in the image
-    rolled = loc.localize(f.rgb, f.camera, gravity=portrait)
-    assert not rolled.success
-    assert "from the measured gravity" in rolled.reason, rolled.reason
+    c, s = np.cos(np.radians(40)), np.sin(np.radians(40))
+    pitched = np.array([down[0], c * down[1] - s * down[2], s * down[1] + c * down[2]])
+    off = loc.localize(f.rgb, f.camera, gravity=pitched)
+    assert not off.success
+    assert "from the measured gravity" in off.reason, off.reason
     with pytest.raises(ValueError, match="gravity must be a finite, nonzero"):
         loc.localize(f.rgb, f.camera, gravity=(0.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="max_gravity_deg"):
         LocalizerOptions(max_gravity_deg=0.0)
+
+
+def test_a_rolled_query_is_turned_upright_by_its_gravity(loc, e2e_scene):
+    # The device held at 90 deg: the image is the level view turned (cropped,
+    # black corners) and the camera rolled about its axis by the same angle.
+    from splatloc_rt.warp import warp_matrix
+
+    f = e2e_scene.test[5]
+    h, w = f.rgb.shape[:2]
+    M = warp_matrix(w, h, 90.0)
+    rolled = cv2.warpAffine(f.rgb, M, (w, h))
+    R = np.eye(4)
+    R[:2, :2] = M[:, :2]  # pixel rotation about the principal point = camera roll
+    truth = R @ invert_pose(f.T_wc)
+    down = truth[:3, :3] @ np.array([0.0, 0.0, -1.0])
+    res = loc.localize(rolled, f.camera, gravity=down)
+    assert res.success, res.reason
+    assert abs(res.query_warp[0] + 90.0) < 5.0 and res.query_warp[1] == 1.0
+    dt, dr = pose_error(res.cam_from_world, truth)
+    assert dt < 0.03 and dr < 1.0, (dt, dr)

@@ -10,7 +10,7 @@ import pytest
 from splatloc_rt.extract import Features
 from splatloc_rt.geometry import invert_pose, pose_error
 from splatloc_rt.localizer import Localizer, LocalizeResult, LocalizerOptions
-from splatloc_rt.warp import BORDER_PX, extract_warped
+from splatloc_rt.warp import BORDER_PX, extract_warped, warp_matrix
 
 ALL_REJECTED = (
     "(also rejected after turn 90 deg, turn -90 deg, turn 45 deg, turn -45 deg, "
@@ -164,7 +164,7 @@ def test_turn_with_most_support_wins_unless_a_rival_pose_is_close(
     e2e_map, e2e_scene, monkeypatch, tries, want
 ):
 
-    def attempt(image, cam, prior, timer, angle=0.0, scale=1.0):
+    def attempt(image, cam, prior, gravity, timer, angle=0.0, scale=1.0):
         if angle in tries:
             n, x = tries[angle]
             return LocalizeResult(
@@ -207,3 +207,21 @@ def test_a_zoomed_pose_must_be_closer_than_the_keyframes(e2e_map, ratio, agrees)
         rows = np.array([[10.0, 10.0, lm, 1.0]], np.float32)
         res = LocalizeResult(True, T, num_inliers=1, inliers=rows)
         assert loc._zoom_agrees(res, 0.5) is agrees
+
+
+def test_the_upright_turn_brings_gravity_onto_the_image_down():
+    from splatloc_rt.localizer import _wrapped, upright_turn_deg
+
+    assert upright_turn_deg(None) == 0.0
+    assert upright_turn_deg(np.array([0.0, 1.0, 0.0])) == 0.0
+    assert upright_turn_deg(np.array([0.2, 0.98, 0.0])) == 0.0  # 11.5 deg: kept
+    assert upright_turn_deg(np.array([0.0, 0.1, 0.995])) == 0.0  # looking down
+    for angle in (90.0, -90.0, 45.0, 150.0, -170.0):
+        M = warp_matrix(640, 480, angle)
+        # a level view turned by `angle`: gravity turns with the image
+        g = np.r_[M[:, :2] @ np.array([0.0, 1.0]), 0.0]
+        turn = upright_turn_deg(g)
+        assert abs(_wrapped(turn + angle)) < 1e-9, (angle, turn)
+        back = warp_matrix(640, 480, turn)[:, :2] @ g[:2]
+        np.testing.assert_allclose(back, [0.0, 1.0], atol=1e-9)
+    assert _wrapped(270.0) == -90.0 and _wrapped(-180.0) == 180.0

@@ -141,7 +141,8 @@ class LocalizerOptions:
     pyramid levels do not reach. On the room's viewpoint split the turns take
     5cm/5deg from 60.7 to 66.0 % and the zoom to 74.0 % (test split 98.0 to
     99.3 %), 0 wrong poses (demo report; README, "Decisions"). Each warp costs
-    one extraction, paid only by frames the first attempt rejects; flat (blank)
+    one extraction, paid only by frames the first attempt rejects (with a measured
+    gravity, the first attempt is already turned upright); flat (blank)
     frames are not retried, nor video frames localized from a prior; with
     ``latency_budget_ms`` set, no warp starts once the frame has spent it."""
     max_clipped_fraction: float = AcceptConfig.max_clipped_fraction
@@ -298,7 +299,9 @@ class LocalizeResult:
     """(num_matches, 4) float32 rows (u, v, landmark id, inlier) for drawing."""
     query_warp: tuple[float, float] = (0.0, 1.0)
     """(angle_deg, scale) warp of the query that gave an accepted pose ((0, 1): none;
-    see ``LocalizerOptions.query_warps``). Keypoints are in the given image."""
+    see ``LocalizerOptions.query_warps``; with a measured gravity the turns start
+    from the upright one, :func:`upright_turn_deg`). Keypoints are in the given
+    image."""
     confidence: float = 0.0
     """Calibrated probability in [0, 1] that the pose is within 5 cm / 5 deg
     (:mod:`splatloc_rt.accept`; fitted on scenes the reported tests never see). Set
@@ -360,6 +363,28 @@ def _warp_name(warp: tuple[float, float]) -> str:
     angle, scale = warp
     parts = [f"turn {angle:g} deg"] if angle else []
     return " + ".join(parts + ([f"zoom x{scale:g}"] if scale != 1 else []))
+
+
+UPRIGHT_MIN_DEG = 15.0
+"""A measured gravity this far (or more) from the image's down turns the query
+upright before its first extraction; closer, the descriptors take the roll."""
+
+
+def upright_turn_deg(gravity: np.ndarray | None) -> float:
+    """The in-plane turn (``warp.warp_matrix``'s sense) that brings a measured
+    ``gravity`` (camera axes) onto the image's down, as the map's level keyframes
+    saw the world; 0 without gravity, under ``UPRIGHT_MIN_DEG``, or for a camera
+    looking straight up or down (no image-plane gravity to turn)."""
+    if gravity is None or math.hypot(gravity[0], gravity[1]) < 0.2:
+        return 0.0
+    turn = -math.degrees(math.atan2(gravity[0], gravity[1]))
+    return turn if abs(turn) >= UPRIGHT_MIN_DEG else 0.0
+
+
+def _wrapped(angle_deg: float) -> float:
+    """An angle in (-180, 180]."""
+    a = (angle_deg + 180.0) % 360.0 - 180.0
+    return 180.0 if a == -180.0 else a
 
 
 def _flat(image: np.ndarray) -> bool:
@@ -591,7 +616,9 @@ class Localizer:
         headsets give it), a 3-vector pointing down in the camera's OpenCV axes
         (x right, y down, z forward; ``(0, 1, 0)`` for a level camera), any length.
         A pose that tilts the map's down direction more than ``max_gravity_deg``
-        from it is rejected (:mod:`splatloc_rt.accept`); None: no such rule."""
+        from it is rejected (:mod:`splatloc_rt.accept`), and a query rolled
+        ``UPRIGHT_MIN_DEG`` or more (a phone in portrait) is turned upright before
+        its first extraction, the warps' turns counting from there. None: neither."""
         with self._lock:
             self._check_open()
             image, camera = self._prepare(image, camera)
@@ -829,10 +856,11 @@ class Localizer:
     ) -> LocalizeResult:
         """Localize a prepared frame (:meth:`_prepare`, :meth:`_gravity`)."""
         timer = _Timer()
-        res = self._attempt(image, cam, prior, gravity, timer)
+        turn = upright_turn_deg(gravity)
+        res = self._attempt(image, cam, prior, gravity, timer, turn)
         self._attempt_ms.append(timer.total()["total"])
         if not res.success and prior is None and not _flat(image):
-            res = self._warped(image, cam, gravity, timer, res)
+            res = self._warped(image, cam, gravity, turn, timer, res)
         return self._finish(replace(res, timings_ms=timer.total()))
 
     def _warped(
@@ -840,10 +868,12 @@ class Localizer:
         image: np.ndarray,
         cam: Camera,
         gravity: np.ndarray | None,
+        turn: float,
         timer: _Timer,
         first: LocalizeResult,
     ) -> LocalizeResult:
-        """Every warp of ``query_warps`` (within the latency budget); the accepted
+        """Every warp of ``query_warps``, turned on from ``turn`` (the upright turn,
+        :func:`upright_turn_deg`), within the latency budget; the accepted
         pose with most inliers wins, unless another warp accepted a pose elsewhere
         with ``ambiguity_ratio`` (0.5) of its support: repeated textures seen
         turned make such twins (room viewpoint split: a -90deg turn gave 213
@@ -861,6 +891,7 @@ class Localizer:
                 )
                 break
             tried.append(_warp_name((angle, scale)))
+            angle = _wrapped(turn + angle)
             res = self._attempt(image, cam, None, gravity, timer, angle, scale)
             if res.success and scale < 1 and not self._zoom_agrees(res, scale):
                 continue
