@@ -128,7 +128,9 @@ class AcceptConfig:
     max_gravity_deg: float = 10.0
     """Largest angle between the measured gravity and the pose's (gravity rule; a
     right pose is within 5 deg by definition, the IMU and the map's down add a
-    few). Apartment ``--overlap low`` path: the 7 wrong poses tilt 87-92 deg."""
+    few). The 9 wrong poses of turned retries on the two apartment maps (README,
+    "Rejection") tilt 89-91 deg against the true gravity; every right pose there
+    and on the room's splits, under 3 deg."""
     grid: tuple[int, int] = (8, 6)
     """Cells (columns, rows) of the coverage grid."""
     nearest_keyframes: int = 3
