@@ -64,3 +64,35 @@ def test_poses_file_uses_image_paths(tmp_path):
     assert all((root / ln.split()[0]).is_file() for ln in lines)
     q = np.array(lines[0].split()[1:5], float)
     assert abs(np.linalg.norm(q) - 1) < 1e-6
+
+
+class _Gravity(_Oracle):
+    """An oracle that keeps the gravity each call was given."""
+
+    def __init__(self, seq):
+        super().__init__(seq)
+        self.given = []
+
+    def localize(self, image, camera, gravity=None):
+        self.given.append(gravity)
+        if not np.isfinite(self.seq[self.i].T_wc).all():
+            self.i += 1
+            return LocalizeResult(success=False, cam_from_world=np.eye(4))
+        return super().localize(image, camera)
+
+
+def test_the_simulated_imu_gives_each_frame_its_true_gravity():
+    from splatloc_eval.evaluate import WORLD_DOWN, SimulatedImu
+
+    seq = synthetic_sequence(CASES["replica"].camera, 4, invalid=(2,))
+    oracle = _Gravity(seq)
+    evaluate_sequence(oracle, seq, progress=False, imu=SimulatedImu(0.0))
+    for i, g in enumerate(oracle.given):
+        if i == 2:  # no ground truth, no gravity
+            assert g is None
+        else:
+            np.testing.assert_allclose(g, seq[i].T_wc[:3, :3].T @ WORLD_DOWN)
+    # a localize(image, camera) without gravity still works
+    seq = synthetic_sequence(CASES["replica"].camera, 2, invalid=())
+    records, _ = evaluate_sequence(_Oracle(seq), seq, progress=False)
+    assert len(records) == 2 and all(r["success"] for r in records)

@@ -84,19 +84,19 @@ def evaluate_sequence(
     imu: SimulatedImu | None = None,
 ) -> tuple[list[dict], dict]:
     """Localize each frame of ``sequence`` with anything that has
-    ``localize(image, camera, gravity=None) -> LocalizeResult`` (our Localizer, a
-    baseline), with ``imu``'s gravity when given (frames without ground truth get
-    none); returns (per-frame records, summary)."""
+    ``localize(image, camera) -> LocalizeResult`` (our Localizer, a baseline), and
+    with ``imu`` its gravity as ``gravity=`` (None for frames without ground
+    truth); returns (per-frame records, summary)."""
     from splatloc_rt.cli_support import progress as progress_bar
 
     records = []
     for i in progress_bar(range(len(sequence)), desc="localize", disable=not progress):
         f = sequence[i]
-        g = imu(f.T_wc) if imu is not None and f.valid else None
+        kw = {"gravity": imu(f.T_wc) if f.valid else None} if imu else {}
         if video:
-            res = localizer.localize_for_video(f.rgb, f.camera, i * frame_ms, g)
+            res = localizer.localize_for_video(f.rgb, f.camera, i * frame_ms, **kw)
         else:
-            res = localizer.localize(f.rgb, f.camera, g)
+            res = localizer.localize(f.rgb, f.camera, **kw)
         rec = {
             "name": f.name,
             "success": res.success,

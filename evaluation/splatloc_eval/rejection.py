@@ -131,8 +131,8 @@ def evaluate_must_reject(
     out = []
     for it in tqdm(items, desc="must-reject", disable=not progress):
         T = it.get("device_T_wc")
-        g = imu(T) if imu is not None and T is not None else None
-        res = localizer.localize(it["load"](), it["camera"], g)
+        kw = {"gravity": imu(T) if T is not None else None} if imu else {}
+        res = localizer.localize(it["load"](), it["camera"], **kw)
         rec = {
             "name": it["name"],
             "kind": it["kind"],
