@@ -227,7 +227,8 @@ class Assessment:
     ambiguous: bool
     """A far-away second pose has comparable support (twin places)."""
     evidence: dict[str, float]
-    """:data:`FEATURES` plus ``second_inliers``, ``second_distance_m``."""
+    """:data:`FEATURES` plus ``second_inliers``, ``second_distance_m`` and, when
+    the gravity rule ran, ``gravity_deg``."""
 
 
 LEVEL_ROLL_DEG = 10.0
