@@ -30,7 +30,8 @@ def test_map_files_differ_when_exports_differ():
     keys = {}
     for v in ALL:
         assert keys.setdefault(v.map_key, v.name) == v.name, (v.map_key, v.name)
-        for name, values in (*CHOICES.items(), ("landmarks", (7,))):
+        extra = (("landmarks", (7,)), ("extractor_scale", (0.5,)))
+        for name, values in (*CHOICES.items(), *extra):
             for value in set(values) - {getattr(v, name)}:
                 other = replace(v, **{name: value})
                 assert other.map_key != v.map_key, (v.name, name, value)

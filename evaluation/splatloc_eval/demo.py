@@ -155,7 +155,11 @@ def _fork_source(
     return base, tuple(k for k in want if done.stage_done(k, want[k]))
 
 
-def step_export(out: Path, spaces: dict[str, Path], variants) -> dict[str, Path]:
+def step_export(
+    out: Path, spaces: dict[str, Path], variants, image_size: tuple[int, int]
+) -> dict[str, Path]:
+    """Each variant's map (``image_size``: the keyframes' (width, height), which
+    ``Variant.extractor_scale`` scales for the query extractor)."""
     from splatloc_export.export import ExportConfig, export_map
 
     maps = {}
@@ -176,6 +180,9 @@ def step_export(out: Path, spaces: dict[str, Path], variants) -> dict[str, Path]
                     precision=v.precision,
                     baked_from=v.baked_from,
                     close_ups=v.close_ups,
+                    extractor_size=None
+                    if v.extractor_scale == 1
+                    else tuple(round(v.extractor_scale * n) for n in image_size),
                 ),
             )
         maps[v.name] = path
@@ -531,7 +538,10 @@ def main(argv: list[str] | None = None) -> int:
     (out / "report").mkdir(parents=True, exist_ok=True)
     data = step_scene(out, preset, a.seed)
     spaces = step_train(out, data, preset, variants)
-    maps = step_export(out, spaces, variants)
+    from splatloc_train.data import open_dataset
+
+    cam = open_dataset(data).train.camera
+    maps = step_export(out, spaces, variants, (cam.width, cam.height))
     other = step_other_place(out, preset, a.seed + 1)
     reject_args = ("--must-reject", str(other), "--reject-synthetic")
     reject_args += (str(REJECT_SYNTHETIC),)

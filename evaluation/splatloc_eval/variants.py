@@ -39,6 +39,9 @@ class Variant:
     beside them (stage novel_views, the default)."""
     close_ups: bool = True
     """Export the close-up descriptors (map section view_descriptors)."""
+    extractor_scale: float = 1.0
+    """Query extractor input size over the keyframes' (``splatloc-export
+    --extractor-size``); the map's landmarks do not change."""
     options: tuple[str, ...] = ()
     """``NAME=VALUE`` LocalizerOptions of the row's evaluation (the runtime only:
     the workspace and the map do not depend on them)."""
@@ -58,7 +61,8 @@ class Variant:
     def map_key(self) -> str:
         """Name of the row's map file: its workspace and every export choice."""
         key = f"{self.ws_key}_{self.descriptors}_{self.precision}_{self.baked_from}"
-        return key if self.close_ups else key + "_no-close-ups"
+        key = key if self.close_ups else key + "_no-close-ups"
+        return key if self.extractor_scale == 1 else f"{key}_x{self.extractor_scale:g}"
 
 
 ALL = 10**9
@@ -99,9 +103,10 @@ VARIANTS_FULL = (
     Variant(
         "ours, XFeat edge",
         "the edge configuration: XFeat extractor (Apache-2.0 weights, mapped from "
-        "scratch), latency budget 100 ms, onnxruntime's arena off (README, "
-        "'Decisions')",
+        "scratch) on the query at 0.8 of the keyframes' size (512x384 on the room), "
+        "latency budget 100 ms, onnxruntime's arena off (README, 'Decisions')",
         extractor="xfeat",
+        extractor_scale=0.8,
         options=("latency_budget_ms=100", "memory_arena=false"),
     ),
     Variant(
