@@ -30,7 +30,7 @@ def test_map_files_differ_when_exports_differ():
     keys = {}
     for v in ALL:
         assert keys.setdefault(v.map_key, v.name) == v.name, (v.map_key, v.name)
-        extra = (("landmarks", (7,)), ("extractor_scale", (0.5,)))
+        extra = (("landmarks", (7,)), ("extractor_width", (320,)))
         for name, values in (*CHOICES.items(), *extra):
             for value in set(values) - {getattr(v, name)}:
                 other = replace(v, **{name: value})
@@ -62,3 +62,11 @@ def test_video_rows_name_rows_of_every_run():
 
     for source, _ in VIDEO_ROWS.values():
         assert source in {v.name for v in VARIANTS_QUICK}, source
+
+
+def test_the_edge_rows_extractor_width_is_a_cap():
+    from splatloc_eval.demo import _capped
+
+    assert _capped((640, 480), 512) == (512, 384)
+    assert _capped((320, 240), 512) is None  # narrower keyframes: as they are
+    assert _capped((640, 480), None) is None

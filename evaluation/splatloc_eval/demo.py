@@ -159,7 +159,7 @@ def step_export(
     out: Path, spaces: dict[str, Path], variants, image_size: tuple[int, int]
 ) -> dict[str, Path]:
     """Each variant's map (``image_size``: the keyframes' (width, height), which
-    ``Variant.extractor_scale`` scales for the query extractor)."""
+    ``Variant.extractor_width`` caps for the query extractor)."""
     from splatloc_export.export import ExportConfig, export_map
 
     maps = {}
@@ -180,13 +180,17 @@ def step_export(
                     precision=v.precision,
                     baked_from=v.baked_from,
                     close_ups=v.close_ups,
-                    extractor_size=None
-                    if v.extractor_scale == 1
-                    else tuple(round(v.extractor_scale * n) for n in image_size),
+                    extractor_size=_capped(image_size, v.extractor_width),
                 ),
             )
         maps[v.name] = path
     return maps
+
+
+def _capped(size: tuple[int, int], width: int | None) -> tuple[int, int] | None:
+    """``size`` scaled down to ``width`` (aspect kept), or None when it fits."""
+    w, h = size
+    return None if width is None or w <= width else (width, round(h * width / w))
 
 
 def run_eval(

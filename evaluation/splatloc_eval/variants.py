@@ -39,9 +39,11 @@ class Variant:
     beside them (stage novel_views, the default)."""
     close_ups: bool = True
     """Export the close-up descriptors (map section view_descriptors)."""
-    extractor_scale: float = 1.0
-    """Query extractor input size over the keyframes' (``splatloc-export
-    --extractor-size``); the map's landmarks do not change."""
+    extractor_width: int | None = None
+    """Widest query extractor input, the keyframes' aspect kept (``splatloc-export
+    --extractor-size``; None or narrower keyframes: their size). An absolute cap, not
+    a scale: the tiny scene's 320x240 is already cheap, and XFeat at 256x192 found
+    25 % of its poses (quick demo) against 100 % at 320x240."""
     options: tuple[str, ...] = ()
     """``NAME=VALUE`` LocalizerOptions of the row's evaluation (the runtime only:
     the workspace and the map do not depend on them)."""
@@ -62,7 +64,7 @@ class Variant:
         """Name of the row's map file: its workspace and every export choice."""
         key = f"{self.ws_key}_{self.descriptors}_{self.precision}_{self.baked_from}"
         key = key if self.close_ups else key + "_no-close-ups"
-        return key if self.extractor_scale == 1 else f"{key}_x{self.extractor_scale:g}"
+        return key if self.extractor_width is None else f"{key}_w{self.extractor_width}"
 
 
 ALL = 10**9
@@ -103,10 +105,10 @@ VARIANTS_FULL = (
     Variant(
         "ours, XFeat edge",
         "the edge configuration: XFeat extractor (Apache-2.0 weights, mapped from "
-        "scratch) on the query at 0.8 of the keyframes' size (512x384 on the room), "
+        "scratch) on the query at most 512 pixels wide (512x384 on the room), "
         "latency budget 100 ms, onnxruntime's arena off (README, 'Decisions')",
         extractor="xfeat",
-        extractor_scale=0.8,
+        extractor_width=512,
         options=("latency_budget_ms=100", "memory_arena=false"),
     ),
     Variant(
