@@ -20,12 +20,11 @@ import argparse
 import cv2
 import numpy as np
 
+from splatloc_eval.evaluate import WORLD_DOWN
 from splatloc_rt.geometry import invert_pose, pose_error
 from splatloc_rt.localizer import Localizer, LocalizerOptions
 from splatloc_rt.warp import warp_matrix
 from splatloc_train.data import open_dataset
-
-WORLD_DOWN = np.array([0.0, 0.0, -1.0])  # generated scenes are z up
 
 
 def rolled(rgb: np.ndarray, T_wc: np.ndarray, roll_deg: float):

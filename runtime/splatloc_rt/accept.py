@@ -292,6 +292,16 @@ def gravity_tilt_deg(
     return float(np.degrees(np.arccos(np.clip(g @ gravity, -1.0, 1.0))))
 
 
+def gravity_reason(tilt: float, max_gravity_deg: float) -> str:
+    """Why a pose ``tilt`` degrees off the measured gravity is rejected, or ""."""
+    if tilt <= max_gravity_deg:
+        return ""
+    return (
+        f"the pose tilts {tilt:.0f} deg from the measured gravity "
+        f"(max_gravity_deg {max_gravity_deg:g}): a repeated texture or a twin fits it"
+    )
+
+
 def clipped_fractions(image: np.ndarray) -> tuple[float, float]:
     """(share of pixels with a channel at 255, share with every channel at 0) of a
     uint8 RGB or gray image, counted on every 4th pixel of every 4th row."""
@@ -450,18 +460,14 @@ def assess(
     ambiguous = second >= max(cfg.min_inliers, cfg.ambiguity_ratio * n_in)
     ev["second_inliers"] = float(second)
     ev["second_distance_m"] = gap
-    tilt = None
+    off_gravity = ""
     if gravity is not None and keyframes is not None and keyframes.down is not None:
-        tilt = gravity_tilt_deg(T, gravity, keyframes.down)
-        ev["gravity_deg"] = tilt
+        ev["gravity_deg"] = gravity_tilt_deg(T, gravity, keyframes.down)
+        off_gravity = gravity_reason(ev["gravity_deg"], cfg.max_gravity_deg)
     if floor:
         reason = floor
-    elif tilt is not None and tilt > cfg.max_gravity_deg:
-        reason = (
-            f"the pose tilts {tilt:.0f} deg from the measured gravity "
-            f"(max_gravity_deg {cfg.max_gravity_deg:g}): a repeated texture or a "
-            "twin fits it"
-        )
+    elif off_gravity:
+        reason = off_gravity
     elif ambiguous:
         reason = (
             f"ambiguous: a second pose {gap:.2f} m away has {second} inliers "

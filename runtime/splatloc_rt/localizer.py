@@ -37,6 +37,7 @@ from .accept import (
     KeyframeIndex,
     assess,
     exposure_reason,
+    gravity_reason,
     gravity_tilt_deg,
     unit_gravity,
 )
@@ -744,9 +745,13 @@ class Localizer:
         ):
             reason = f"{pnp.num_inliers} of {n} tracks fit a pose"
             return _failed(reason, {}, timings_ms=timer.total()), None
-        if (tilt := self._tilt(pnp.cam_from_world, gravity)) is not None:
-            reason = f"tracked pose tilts {tilt:.0f} deg from the measured gravity"
-            return _failed(reason, {}, timings_ms=timer.total()), None
+        if gravity is not None and (
+            off := gravity_reason(
+                gravity_tilt_deg(pnp.cam_from_world, gravity, self._kf_index.down),
+                self._accept.max_gravity_deg,
+            )
+        ):
+            return _failed(f"tracked: {off}", {}, timings_ms=timer.total()), None
         keep = pnp.inlier_mask
         follows = replace(
             t, gray=g, points=pts[keep], landmark_ids=ids[keep], age=t.age + 1
@@ -823,14 +828,6 @@ class Localizer:
                 )
             return None
         return g
-
-    def _tilt(self, cam_from_world: np.ndarray, gravity) -> float | None:
-        """Angle (deg) of a pose off the measured gravity when over
-        ``max_gravity_deg``, else None (also without gravity)."""
-        if gravity is None:
-            return None
-        tilt = gravity_tilt_deg(cam_from_world, gravity, self._kf_index.down)
-        return tilt if tilt > self._accept.max_gravity_deg else None
 
     @property
     def _pose_pnp(self) -> PnPOptions:

@@ -348,9 +348,7 @@ class SiftLocalizer:
         """Localize one RGB (or gray) uint8 frame seen by ``camera`` (``gravity``
         as in :meth:`splatloc_rt.Localizer.localize`: the same rule)."""
         t0 = time.perf_counter()
-        gravity = unit_gravity(gravity)
-        if self._kf_index.down is None:
-            gravity = None
+        gravity = unit_gravity(gravity)  # ignored by assess where down is unknown
         if not isinstance(camera, Camera):
             raise ValueError(
                 f"camera must be a splatloc_rt Camera (Camera.pinhole(...)), "
