@@ -41,6 +41,7 @@ from .accept import (
     gravity_tilt_deg,
     unit_gravity,
 )
+from .blas import one_thread
 from .camera import Camera
 from .cull import in_frustum, limit, visible_from_keyframes
 from .decode import DescriptorSource
@@ -160,7 +161,8 @@ class LocalizerOptions:
     """With a measured ``gravity`` passed to ``localize``, the largest angle between
     it and the pose's gravity (the map's down seen from the pose) accepted."""
     threads: int = 2
-    """Threads for onnxruntime (intra-op) and OpenCV."""
+    """Threads for onnxruntime (intra-op) and OpenCV; numpy's BLAS runs on one
+    during a call (:mod:`splatloc_rt.blas`)."""
     memory_arena: bool = True
     """Keep onnxruntime's memory arena between frames (faster; False frees the
     extractor's activations after each run and hands the freed pages back to the
@@ -620,7 +622,7 @@ class Localizer:
         from it is rejected (:mod:`splatloc_rt.accept`), and a query rolled
         ``UPRIGHT_MIN_DEG`` or more (a phone in portrait) is turned upright before
         its first extraction, the warps' turns counting from there. None: neither."""
-        with self._lock:
+        with self._lock, one_thread():
             self._check_open()
             image, camera = self._prepare(image, camera)
             g = self._gravity(gravity)
@@ -634,7 +636,7 @@ class Localizer:
         landmarks directly and retrieval is skipped; on failure it falls back to
         retrieval. Timestamps must be finite and increase. ``gravity`` as in
         :meth:`localize` (it checks tracked poses too)."""
-        with self._lock:
+        with self._lock, one_thread():
             return self._released(self._video(image, camera, timestamp_ms, gravity))
 
     def _released(self, res: LocalizeResult) -> LocalizeResult:

@@ -31,6 +31,7 @@ from splatloc_rt.accept import (
     exposure_reason,
     unit_gravity,
 )
+from splatloc_rt.blas import one_thread
 from splatloc_rt.camera import Camera
 from splatloc_rt.localizer import LocalizeResult, LocalizerOptions
 from splatloc_rt.match import match_descriptors
@@ -346,7 +347,12 @@ class SiftLocalizer:
         self, image: np.ndarray, camera: Camera, gravity=None
     ) -> LocalizeResult:
         """Localize one RGB (or gray) uint8 frame seen by ``camera`` (``gravity``
-        as in :meth:`splatloc_rt.Localizer.localize`: the same rule)."""
+        as in :meth:`splatloc_rt.Localizer.localize`: the same rule; numpy's BLAS
+        on one thread, as there: :mod:`splatloc_rt.blas`)."""
+        with one_thread():
+            return self._localize(image, camera, gravity)
+
+    def _localize(self, image: np.ndarray, camera: Camera, gravity) -> LocalizeResult:
         t0 = time.perf_counter()
         gravity = unit_gravity(gravity)  # ignored by assess where down is unknown
         if not isinstance(camera, Camera):
