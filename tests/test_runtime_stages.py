@@ -117,6 +117,39 @@ def test_view_descriptors_match_a_landmark_by_its_most_similar_descriptor():
     assert view_layers(np.zeros(0, np.uint32), 4).shape == (0, 4)
 
 
+@pytest.mark.parametrize("mutual", [False, True])
+def test_chunked_and_pooled_matching_equals_the_whole_matrix(monkeypatch, mutual):
+    # The rule on one similarity matrix, written out; chunks of 7 rows, in a pool
+    # or not, must give the same pairs in the same order (similarities to float32
+    # rounding: a chunk's product may round the last bit differently).
+    from concurrent.futures import ThreadPoolExecutor
+
+    import splatloc_rt.match as match
+
+    rng = np.random.default_rng(5)
+    lm = unit(rng.standard_normal((40, 16)).astype(np.float32))
+    q = unit(lm[rng.integers(0, 40, 23)] + 0.3 * rng.standard_normal((23, 16)))
+    view = unit(rng.standard_normal((40, 16)).astype(np.float32))
+    sim = np.maximum(q @ lm.T, q @ view.T)
+    nn = sim.argmax(1)
+    best = sim.max(1)
+    second = np.sort(sim, 1)[:, -2]
+    keep = (best >= 0.1) & (np.sqrt(2 - 2 * best) < 0.95 * np.sqrt(2 - 2 * second))
+    if mutual:
+        keep &= sim.argmax(0)[nn] == np.arange(len(q))
+    want = np.flatnonzero(keep)
+    assert 5 <= len(want) < 23  # the rule keeps some pairs and drops others
+    monkeypatch.setattr(match, "CHUNK_ROWS", 7)
+    kw = {"mutual": mutual, "ratio": 0.95, "min_similarity": 0.1, "views": [view]}
+    with ThreadPoolExecutor(3) as pool:
+        for p in (None, pool):
+            m = match_descriptors(q, lm, pool=p, **kw)
+            np.testing.assert_array_equal(m.query, want)
+            np.testing.assert_array_equal(m.landmark, nn[want])
+            np.testing.assert_allclose(m.similarity, best[want], atol=1e-6)
+            np.testing.assert_allclose(m.margin, (best - second)[want], atol=1e-6)
+
+
 def synthetic_scene(n=300, outliers=0.5, noise_px=0.5, seed=2):
     rng = np.random.default_rng(seed)
     T_wc = look_at([0.3, -0.2, 1.4], [3, 0.5, 1.0], up=[0, 0, 1])

@@ -1,13 +1,16 @@
 """numpy's BLAS on one thread while a frame is localized.
 
-The stages after extraction multiply small matrices (1536 x 1800 x 64 for the
-match); a second BLAS thread does not make them faster, and on 2 cores it fights
-onnxruntime's and OpenCV's threads: with OpenBLAS's default 2 threads, 1 frame in
-10 of the room's XFeat edge map took ~100 ms longer in whichever stage ran BLAS
-next (match, PnP, retrieval), p50 / p90 / p99 82 / 142 / 197 ms against
-78 / 93 / 109 with one thread, and half the CPU time (164 -> 96 ms a frame;
-README, "Latency"). The limit holds for the call only: the caller's own numpy
-keeps its threads.
+After each call OpenBLAS's idle worker thread waits busily for the next one
+(``OPENBLAS_THREAD_TIMEOUT``, read when the library loads), taking a core that
+onnxruntime's and OpenCV's threads need on a 2-core device: with its default 2
+threads, 1 frame in 10 of the room's XFeat edge map took ~100 ms longer in
+one of the stages that call BLAS (match, PnP, retrieval). One localizer, 150 frames back
+to back, p50 / p90 / p99 ms: XFeat edge 80 / 166 / 188 with 2 threads, 79 / 92 /
+111 with one (and 95 ms of CPU a frame instead of 158); the default ALIKED map
+265 / 337 / 420 and 261 / 307 / 351 (``OPENBLAS_THREAD_TIMEOUT=4`` does as well,
+but only as an environment variable set before numpy loads). The matrices after
+extraction are small (1536 x 1800 x 64 for the match): a second thread bought
+nothing. The limit holds for the call only; the caller's numpy keeps its threads.
 """
 
 from __future__ import annotations

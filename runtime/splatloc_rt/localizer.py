@@ -22,6 +22,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -161,8 +162,9 @@ class LocalizerOptions:
     """With a measured ``gravity`` passed to ``localize``, the largest angle between
     it and the pose's gravity (the map's down seen from the pose) accepted."""
     threads: int = 2
-    """Threads for onnxruntime (intra-op) and OpenCV; numpy's BLAS runs on one
-    during a call (:mod:`splatloc_rt.blas`)."""
+    """Threads for onnxruntime (intra-op), OpenCV and the first match (its query
+    rows in as many blocks); numpy's BLAS runs on one during a call
+    (:mod:`splatloc_rt.blas`)."""
     memory_arena: bool = True
     """Keep onnxruntime's memory arena between frames (faster; False frees the
     extractor's activations after each run and hands the freed pages back to the
@@ -507,6 +509,12 @@ class Localizer:
             ),
         )
         cv2.setNumThreads(self.options.threads)
+        # the first match's query rows, a block per thread (match_descriptors)
+        self._pool = (
+            ThreadPoolExecutor(self.options.threads, thread_name_prefix="splatloc")
+            if self.options.threads > 1
+            else None
+        )
         rss0 = resident_bytes()
         ex = map_file.extractor
         if map_file.decoder is not None:  # every graph is checked before any session
@@ -597,6 +605,8 @@ class Localizer:
         with self._lock:
             if not self._closed:
                 self._closed = True
+                if self._pool is not None:
+                    self._pool.shutdown()
                 self._extractor = None
                 self._descriptors = None
                 self._map.close()
@@ -1032,6 +1042,7 @@ class Localizer:
                 ratio=o.ratio_test,
                 min_similarity=o.min_similarity,
                 views=views,
+                pool=self._pool,
             )
             quality = m.margin if o.prosac_order == "margin" else m.similarity
             order = np.argsort(-quality, kind="stable")

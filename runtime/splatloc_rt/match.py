@@ -11,6 +11,8 @@ matches than wrong ones (README, "Matching").
 
 from __future__ import annotations
 
+import itertools
+from concurrent.futures import Executor
 from typing import NamedTuple
 
 import numpy as np
@@ -19,6 +21,10 @@ MUTUAL: bool = False
 """Default of the mutual check: off (module docstring)."""
 RATIO: float = 1.0
 """Default Lowe ratio: 1, the test disabled (module docstring)."""
+CHUNK_ROWS: int = 256
+"""Query rows multiplied at a time: a chunk's similarities to 2300 landmarks and
+its scratch product take 4.7 MB, whatever the number of keypoints (1536 rows at
+once took 28 MB)."""
 
 
 class Matches(NamedTuple):
@@ -45,6 +51,7 @@ def match_descriptors(
     ratio: float = RATIO,
     min_similarity: float = 0.0,
     views: list[np.ndarray] | tuple[np.ndarray, ...] = (),
+    pool: Executor | None = None,
 ) -> Matches:
     """Match unit descriptors query (M, D) to landmarks (N, D).
 
@@ -54,6 +61,13 @@ def match_descriptors(
     nearest query, the cosine similarity is >= ``min_similarity`` and the distance
     ratio to i's second nearest landmark is < ``ratio`` (distances on the unit sphere,
     sqrt(2 - 2 cos); ratio >= 1 disables the test).
+
+    The query rows go in chunks of :data:`CHUNK_ROWS` (bounded scratch memory);
+    ``pool`` (the localizer's, a thread per core) runs the chunks in parallel: the
+    products are most of the time after extraction, and numpy's BLAS runs on one
+    thread during a localize call (:mod:`splatloc_rt.blas`). The matches do not
+    depend on either, but for the last bit of a similarity (a chunk's product may
+    round it differently).
     """
     q = np.asarray(query, dtype=np.float32)
     lm = np.asarray(landmarks, dtype=np.float32)
@@ -65,25 +79,49 @@ def match_descriptors(
     if len(q) == 0 or len(lm) == 0:
         none = np.zeros(0, np.float32)
         return Matches(empty, empty, none, none)
-    sim = q @ lm.T
-    for v in _layers(views, lm.shape):
-        np.maximum(sim, q @ v.T, out=sim)
-    rows = np.arange(len(q))
-    nn = np.argmax(sim, axis=1)
-    best = sim[rows, nn]
+    layers = [lm, *_layers(views, lm.shape)]
+    starts = np.append(np.arange(0, len(q), CHUNK_ROWS), len(q))
+    rows = [q[a:b] for a, b in itertools.pairwise(starts)]
+    if pool is not None and len(rows) > 1:
+        parts = list(pool.map(lambda r: _nearest(r, layers, mutual), rows))
+    else:
+        parts = [_nearest(r, layers, mutual) for r in rows]
+    nn, best, second = (np.concatenate([p[k] for p in parts]) for k in range(3))
     keep = best >= min_similarity
     if mutual:
-        keep &= np.argmax(sim, axis=0)[nn] == rows
-    second = np.full(len(q), -1.0, np.float32)
-    if lm.shape[0] > 1:
-        sim[rows, nn] = -np.inf  # the matrix is ours: no copy for the second best
-        second = sim.max(axis=1)
+        col_best = np.stack([p[3][0] for p in parts])  # (chunks, N)
+        which = np.argmax(col_best, axis=0)  # first chunk holding the column's max
+        owner = (
+            starts[which]
+            + np.stack([p[3][1] for p in parts])[which, np.arange(len(lm))]
+        )
+        keep &= owner[nn] == np.arange(len(q))
     if ratio < 1.0 and lm.shape[0] > 1:
         d1 = np.sqrt(np.maximum(2.0 - 2.0 * best, 0.0))
         d2 = np.sqrt(np.maximum(2.0 - 2.0 * second, 0.0))
         keep &= d1 < ratio * d2
     qi = np.flatnonzero(keep)
     return Matches(qi, nn[qi].astype(np.int64), best[qi], best[qi] - second[qi])
+
+
+def _nearest(q: np.ndarray, layers: list[np.ndarray], columns: bool) -> tuple:
+    """For a chunk of query rows: (nearest landmark, its similarity, the second
+    best similarity, and with ``columns`` (each landmark's best similarity, the row
+    holding it) for the mutual check), the similarity the largest over layers."""
+    sim = q @ layers[0].T
+    if len(layers) > 1:  # one scratch product for every layer
+        product = np.empty_like(sim)
+        for v in layers[1:]:
+            np.maximum(sim, np.matmul(q, v.T, out=product), out=sim)
+    rows = np.arange(len(q))
+    nn = np.argmax(sim, axis=1)
+    best = sim[rows, nn]
+    cols = (sim.max(axis=0), np.argmax(sim, axis=0)) if columns else None
+    second = np.full(len(q), -1.0, np.float32)
+    if sim.shape[1] > 1:
+        sim[rows, nn] = -np.inf  # the matrix is ours: no copy for the second best
+        second = sim.max(axis=1)
+    return nn, best, second, cols
 
 
 def _layers(views, shape: tuple[int, ...]) -> list[np.ndarray]:
