@@ -19,6 +19,7 @@ PnP + LM and the same acceptance function as ``splatloc_rt.localizer.Localizer``
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -91,7 +92,8 @@ class SiftMapConfig:
     max_clipped_fraction: float = LocalizerOptions.max_clipped_fraction
     """Frames with more clipped pixels are rejected before extraction."""
     threads: int = 2
-    """OpenCV threads (SIFT and PnP)."""
+    """OpenCV threads (SIFT and PnP), and the matching's (its query rows in chunks
+    over them, as the runtime's localizer)."""
     seed: int = 0
     """Seed of the codebook's k-means and its descriptor sample."""
 
@@ -338,6 +340,8 @@ class SiftLocalizer:
         self._kf_index = KeyframeIndex.from_poses(
             m.T_wc, m.offsets, np.arange(m.num_points)
         )
+        t = self.config.threads
+        self._pool = ThreadPoolExecutor(t, "sift-match") if t > 1 else None
 
     def memory_bytes(self) -> int:
         """Bytes of the map arrays held (the localizer keeps no other state)."""
@@ -403,6 +407,7 @@ class SiftLocalizer:
                 root_sift(m.descriptors[a:b]),
                 mutual=cfg.mutual,
                 ratio=cfg.ratio_test,
+                pool=self._pool,
             )
             qi.append(q)
             pid.append(j + a)
