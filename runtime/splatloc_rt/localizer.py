@@ -162,9 +162,9 @@ class LocalizerOptions:
     """With a measured ``gravity`` passed to ``localize``, the largest angle between
     it and the pose's gravity (the map's down seen from the pose) accepted."""
     threads: int = 2
-    """Threads for onnxruntime (intra-op), OpenCV and the first match (its query
-    rows in as many blocks); numpy's BLAS runs on one during a call
-    (:mod:`splatloc_rt.blas`)."""
+    """Threads for onnxruntime (intra-op), OpenCV and the first match (its chunks
+    of query rows, :func:`~splatloc_rt.match.match_descriptors`); numpy's BLAS
+    runs on one during a call (:mod:`splatloc_rt.blas`)."""
     memory_arena: bool = True
     """Keep onnxruntime's memory arena between frames (faster; False frees the
     extractor's activations after each run and hands the freed pages back to the
@@ -509,7 +509,7 @@ class Localizer:
             ),
         )
         cv2.setNumThreads(self.options.threads)
-        # the first match's query rows, a block per thread (match_descriptors)
+        # the first match's chunks of query rows run on these (match_descriptors)
         self._pool = (
             ThreadPoolExecutor(self.options.threads, thread_name_prefix="splatloc")
             if self.options.threads > 1
