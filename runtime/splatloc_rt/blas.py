@@ -1,18 +1,21 @@
 """numpy's BLAS on one thread while a frame is localized.
 
-After each call OpenBLAS's idle worker thread waits busily for the next one
-(``OPENBLAS_THREAD_TIMEOUT``, read when the library loads), taking a core that
-onnxruntime's and OpenCV's threads need on a 2-core device: with its default 2
-threads, about one frame in ten of the room's XFeat edge map took ~100 ms longer
-in a stage that calls BLAS (match, PnP, retrieval). One localizer, 150 frames
-back to back, p50 / p90 / p99 ms: XFeat edge 80 / 166 / 188 with 2 threads,
-79 / 92 / 111 with one (and 95 ms of CPU a frame instead of 158); the default
-ALIKED map 265 / 337 / 420 and 261 / 307 / 351. ``OPENBLAS_THREAD_TIMEOUT=4``
-does as well, but only as an environment variable set before numpy loads. The
-first match, the one large product, runs its chunks on the localizer's own
-threads instead (:func:`splatloc_rt.match.match_descriptors`). The limit is
-process-wide while a call runs (another thread's numpy then runs on one thread
-too) and the previous setting comes back after it.
+After each call OpenBLAS's idle worker thread waits busily for the next one,
+taking a core that onnxruntime's and OpenCV's threads need on a 2-core device:
+with its default 2 threads, about one frame in ten took ~100 ms longer in a stage
+that calls BLAS (match, PnP, retrieval) or in the extraction after it. The first
+match, the one large product, runs its chunks on the localizer's own threads
+instead (:func:`splatloc_rt.match.match_descriptors`); with BLAS threads of its
+own as well, each chunk would start more threads than there are cores.
+``python benchmarks/bench_blas_threads.py MAP DATA`` (one localizer per process,
+the room's 150 test frames back to back), wall p50 / p90 / p99 ms and CPU ms a
+frame, this limit against OpenBLAS's default threads: XFeat edge map (its two
+options) 89 / 100 / 112, 120 against 101 / 191 / 213, 195; the default ALIKED map
+248 / 316 / 391, 412 against 269 / 327 / 390, 493. ``OPENBLAS_THREAD_TIMEOUT=4``
+(only an environment variable, read when the library loads) helped before the
+pooled match (XFeat edge 79 / 91 / 104 ms) and does not with it (134 / 171 / 193).
+The limit is process-wide while a call runs (another thread's numpy then runs on
+one thread too) and the previous setting comes back after it.
 """
 
 from __future__ import annotations
