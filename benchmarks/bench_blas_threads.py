@@ -38,7 +38,8 @@ def child(map_path: str, data: str, options: list[str], limit: bool) -> None:
     """Localize every test frame once after 3 warm-up frames; one JSON line each."""
     import splatloc_rt.localizer as localizer
     from splatloc_eval.evaluate import localizer_option
-    from splatloc_rt.geometry import invert_pose, pose_error
+    from splatloc_eval.metrics import is_right
+    from splatloc_rt.geometry import invert_pose
     from splatloc_train.data import open_dataset
 
     if not limit:
@@ -54,10 +55,7 @@ def child(map_path: str, data: str, options: list[str], limit: bool) -> None:
         w0, c0 = time.perf_counter(), time.process_time()
         res = loc.localize(f.rgb, f.camera)
         wall, cpu = 1e3 * (time.perf_counter() - w0), 1e3 * (time.process_time() - c0)
-        ok = False
-        if res.success:
-            t, r = pose_error(res.cam_from_world, invert_pose(f.T_wc))
-            ok = t <= 0.05 and r <= 5.0
+        ok = is_right(res, invert_pose(f.T_wc))
         stages = {k: round(v, 1) for k, v in res.timings_ms.items() if k != "total"}
         print(json.dumps({"wall": wall, "cpu": cpu, "ok": bool(ok), "stages": stages}))
 

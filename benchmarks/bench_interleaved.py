@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from splatloc_eval.evaluate import localizer_option
-from splatloc_rt.geometry import invert_pose, pose_error
+from splatloc_eval.metrics import is_right
+from splatloc_rt.geometry import invert_pose
 from splatloc_rt.localizer import Localizer, LocalizerOptions
 from splatloc_train.data import open_dataset
 
@@ -43,10 +44,7 @@ def main() -> None:
         f = seq[i]
         for loc, out in zip(locs, rows, strict=True):
             res = loc.localize(f.rgb, f.camera)
-            ok = False
-            if res.success:
-                t, r = pose_error(res.cam_from_world, invert_pose(f.T_wc))
-                ok = t <= 0.05 and r <= 5.0
+            ok = is_right(res, invert_pose(f.T_wc))
             ms = res.timings_ms
             out.append((ok, res.success and not ok, ms["total"], ms.get("extract", 0),
                         ms.get("match", 0)))  # fmt: skip

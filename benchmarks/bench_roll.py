@@ -21,7 +21,8 @@ import cv2
 import numpy as np
 
 from splatloc_eval.evaluate import WORLD_DOWN
-from splatloc_rt.geometry import invert_pose, pose_error
+from splatloc_eval.metrics import is_right
+from splatloc_rt.geometry import invert_pose
 from splatloc_rt.localizer import Localizer, LocalizerOptions
 from splatloc_rt.warp import warp_matrix
 from splatloc_train.data import open_dataset
@@ -58,12 +59,7 @@ def main() -> None:
                 for given in (False, True):  # interleaved: the same load on both
                     g = truth[:3, :3] @ WORLD_DOWN if given else None
                     res = loc.localize(img, seq.camera, gravity=g)
-                    t, r = (
-                        pose_error(res.cam_from_world, truth)
-                        if res.success
-                        else (np.inf, np.inf)
-                    )
-                    ok = t <= 0.05 and r <= 5.0
+                    ok = is_right(res, truth)
                     ms = res.timings_ms
                     rows[given].append((ok, res.success and not ok, ms["total"], ms))
             for given, rs in rows.items():

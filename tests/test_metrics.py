@@ -64,3 +64,16 @@ def test_eval_option_parses_localizer_fields_by_their_type():
     ):
         with pytest.raises(argparse.ArgumentTypeError, match=msg):
             localizer_option(bad)
+
+
+def test_is_right_is_the_5cm_5deg_rule_on_accepted_poses():
+    from types import SimpleNamespace
+
+    from splatloc_eval.metrics import is_right
+
+    truth = np.eye(4)
+    near, far = np.eye(4), np.eye(4)
+    near[0, 3], far[0, 3] = 0.049, 0.051
+    assert is_right(SimpleNamespace(success=True, cam_from_world=near), truth)
+    assert not is_right(SimpleNamespace(success=True, cam_from_world=far), truth)
+    assert not is_right(SimpleNamespace(success=False, cam_from_world=near), truth)

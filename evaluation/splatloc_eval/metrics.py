@@ -7,6 +7,8 @@ from itertools import pairwise
 
 import numpy as np
 
+from splatloc_rt.geometry import pose_error
+
 THRESHOLDS: tuple[tuple[float, float], ...] = (
     (0.01, 1.0),
     (0.02, 2.0),
@@ -60,6 +62,15 @@ def format_summary(s: dict[str, float]) -> str:
 
 VIEW_BIN_THRESHOLD: tuple[float, float] = (0.05, 5.0)
 """Recall threshold of the viewpoint bins (5cm/5deg) and of a wrong pose."""
+
+
+def is_right(result, true_cam_from_world: np.ndarray) -> bool:
+    """A localize result is accepted and within :data:`VIEW_BIN_THRESHOLD` of the
+    truth (the benchmarks' right / wrong count)."""
+    if not result.success:
+        return False
+    t, r = pose_error(result.cam_from_world, true_cam_from_world)
+    return t <= VIEW_BIN_THRESHOLD[0] and r <= VIEW_BIN_THRESHOLD[1]
 
 
 def view_bins(

@@ -20,14 +20,16 @@ one thread too) and the previous setting comes back after it.
 
 from __future__ import annotations
 
-import threading
+import functools
 from contextlib import AbstractContextManager
 
 import numpy  # noqa: F401  the BLAS the controller must find is numpy's, loaded
 from threadpoolctl import ThreadpoolController
 
-_lock = threading.Lock()
-_controller: ThreadpoolController | None = None
+
+@functools.cache
+def _controller() -> ThreadpoolController:
+    return ThreadpoolController()
 
 
 def one_thread() -> AbstractContextManager:
@@ -35,8 +37,4 @@ def one_thread() -> AbstractContextManager:
     at the first call (~1 ms; entering and leaving then costs ~10 us, against
     0.5 ms for a fresh search each frame): a BLAS loaded later, which the runtime
     never uses (scipy's, torch's), keeps its threads."""
-    global _controller
-    with _lock:
-        if _controller is None:
-            _controller = ThreadpoolController()
-        return _controller.limit(limits=1, user_api="blas")
+    return _controller().limit(limits=1, user_api="blas")

@@ -116,7 +116,10 @@ def _nearest(q: np.ndarray, layers: list[np.ndarray], columns: bool) -> tuple:
     rows = np.arange(len(q))
     nn = np.argmax(sim, axis=1)
     best = sim[rows, nn]
-    cols = (sim.max(axis=0), np.argmax(sim, axis=0)) if columns else None
+    cols = None
+    if columns:
+        owner = np.argmax(sim, axis=0)
+        cols = (sim[owner, np.arange(sim.shape[1])], owner)
     second = np.full(len(q), -1.0, np.float32)
     if sim.shape[1] > 1:
         sim[rows, nn] = -np.inf  # the matrix is ours: no copy for the second best
