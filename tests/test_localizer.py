@@ -10,10 +10,17 @@ import cv2
 import numpy as np
 import pytest
 
+from splatloc_rt import localizer
 from splatloc_rt.accept import DEFAULT_WEIGHTS, EXTRACTOR_WEIGHTS
 from splatloc_rt.camera import Camera
 from splatloc_rt.geometry import invert_pose, pose_error
-from splatloc_rt.localizer import RATIO_TEST, STAGES, Localizer, LocalizerOptions
+from splatloc_rt.localizer import (
+    QUICK_KEYPOINTS,
+    RATIO_TEST,
+    STAGES,
+    Localizer,
+    LocalizerOptions,
+)
 from splatloc_rt.memory import release_free_heap
 
 
@@ -76,6 +83,39 @@ def test_guided_rematching_only_refines_an_acceptable_pose(e2e_map, e2e_scene):
     assert "guided" not in plain.timings_ms and plain.num_inliers <= res.num_inliers
 
 
+def test_quick_first_match_and_the_full_one_after_a_weak_quick_pose(
+    e2e_map, e2e_scene, monkeypatch
+):
+    """The first attempt matches its best ``quick_keypoints`` against the fused
+    descriptors alone and keeps that pose; a quick pose with fewer than
+    QUICK_SUPPORT x min_inliers inliers is matched again in full, as with the
+    cascade off: same pose."""
+    f = e2e_scene.train[10]
+    calls = []
+    real = localizer.match_descriptors
+
+    def spy(q, lm, **kw):
+        calls.append((len(q), len(kw["views"])))
+        return real(q, lm, **kw)
+
+    monkeypatch.setattr(localizer, "match_descriptors", spy)
+    with Localizer.from_file(e2e_map, LocalizerOptions(quick_keypoints=0)) as loc:
+        full = loc.localize(f.rgb, f.camera)
+    (n, layers), = calls
+    assert full.success and n == full.num_keypoints > 200
+    calls.clear()
+    with Localizer.from_file(e2e_map, LocalizerOptions(quick_keypoints=200)) as loc:
+        quick = loc.localize(f.rgb, f.camera)
+        assert calls == [(200, 0)] and quick.success and quick.quick
+        assert pose_error(quick.cam_from_world, invert_pose(f.T_wc))[0] < 0.01
+        calls.clear()
+        monkeypatch.setattr(localizer, "QUICK_SUPPORT", 10_000)
+        weak = loc.localize(f.rgb, f.camera)
+    assert calls == [(200, 0), (n, layers)]
+    assert np.array_equal(weak.cam_from_world, full.cam_from_world)
+    assert weak.num_inliers == full.num_inliers and not (weak.quick or full.quick)
+
+
 def test_guided_pose_wins_on_distinct_landmarks_not_repeated_ones(loc, e2e_scene):
     # nearest-neighbour matching lets several keypoints take one landmark; a first
     # pose whose inliers repeat landmarks must not outvote larger guided support
@@ -87,7 +127,8 @@ def test_guided_pose_wins_on_distinct_landmarks_not_repeated_ones(loc, e2e_scene
     o = loc.options
     kp, desc = loc._extract(img, 0.0, 1.0, o.max_keypoints, _Timer())
     _, ids = loc._candidates(desc, cam, None, o.max_candidates, _Timer())
-    lm_desc, views, qi, li = loc._match(desc, ids, _Timer())
+    lm_desc, views = loc._descriptors(ids), loc._descriptors.views(ids)
+    qi, li = loc._match(desc, lm_desc, views)
     qi, li = qi[::4], li[::4]  # a first round with a quarter of the matches
     first = estimate_pose(kp[qi], loc._xyz[ids[li]], cam, loc._pnp)
     guided, _, _ = loc._guided(first, qi, li, kp, desc, lm_desc, views, ids, cam)
@@ -166,8 +207,9 @@ def test_decoder_maps_match_with_the_decoded_descriptors(e2e_map, e2e_scene):
 
     f = e2e_scene.train[10]
     opts = LocalizerOptions(
-        descriptors="decoder", guided_radius_px=0, query_warps=(), min_inliers=4
-    )
+        descriptors="decoder", guided_radius_px=0, query_warps=(), min_inliers=4,
+        quick_keypoints=0,
+    )  # fmt: skip
     with Localizer.from_file(e2e_map, opts) as dec:
         res = dec.localize(f.rgb, f.camera)
         img, cam = dec._prepare(f.rgb, f.camera)
@@ -277,6 +319,9 @@ def test_bad_camera_and_lifecycle(e2e_map, e2e_scene, tmp_path):
     for polish in (-1.0, 4.0, float("nan")):  # 4: the RANSAC threshold itself
         with pytest.raises(ValueError, match="guided_polish_px"):
             LocalizerOptions(guided_polish_px=polish)
+    for quick in (-1, 1.5):
+        with pytest.raises(ValueError, match="quick_keypoints must be an int >= 0"):
+            LocalizerOptions(quick_keypoints=quick)
 
 
 def test_runtime_never_loads_torch(e2e_map, e2e_scene):
@@ -315,6 +360,7 @@ def test_ratio_test_defaults_to_the_extractors_own(loc, e2e_map):
     assert RATIO_TEST["xfeat"] < 1.0
     # so are the confidence model's weights (fitted per network)
     assert loc._accept.weights == DEFAULT_WEIGHTS != EXTRACTOR_WEIGHTS["xfeat"]
+    assert loc.options.quick_keypoints == 768 and QUICK_KEYPOINTS["xfeat"] == 0
     with Localizer.from_file(e2e_map, LocalizerOptions(ratio_test=0.8)) as other:
         assert other.options.ratio_test == 0.8
 

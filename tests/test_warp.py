@@ -164,7 +164,7 @@ def test_turn_with_most_support_wins_unless_a_rival_pose_is_close(
     e2e_map, e2e_scene, monkeypatch, tries, want
 ):
 
-    def attempt(image, cam, prior, gravity, timer, angle=0.0, scale=1.0):
+    def attempt(image, cam, prior, gravity, timer, angle=0.0, scale=1.0, quick=False):
         if angle in tries:
             n, x = tries[angle]
             return LocalizeResult(

@@ -253,7 +253,7 @@ def run(
                     f, k, gt, res.success, res.cam_from_world, res.num_inliers,
                     res.timings_ms,
                 )
-                | {"tracked": res.tracked}
+                | {"tracked": res.tracked, "quick": res.quick}
             )  # fmt: skip
             if r is not None:
                 records[-1]["against"] = record(
@@ -336,6 +336,7 @@ def setting_summary(rs: list[dict]) -> dict:
         r["success"] and not (r["t_err_m"] < 0.05 and r["r_err_deg"] < 5) for r in rs
     )
     acc["tracked"] = sum(bool(r.get("tracked")) for r in rs)
+    acc["quick"] = sum(bool(r.get("quick")) for r in rs)
     lat = {
         s: percentiles([r["timings_ms"][s] for r in rs if s in r["timings_ms"]])
         for s in STAGES
@@ -455,8 +456,8 @@ def report_markdown(s: dict) -> str:
     lines += [
         "",
         "| max keypoints | median cm | median deg | 1cm/1deg | 5cm/5deg | localized "
-        "| wrong accepted | tracked |",
-        "|---|---|---|---|---|---|---|---|",
+        "| wrong accepted | tracked | quick |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     accuracy = {k: v["accuracy"] for k, v in s["settings"].items()}
     if "sift" in s:
@@ -466,7 +467,7 @@ def report_markdown(s: dict) -> str:
             f"| {k} | {a['median_t_cm']:.2f} | {a['median_r_deg']:.3f} | "
             f"{100 * a['recall_1cm_1deg']:.1f}% | {100 * a['recall_5cm_5deg']:.1f}% | "
             f"{100 * a['localized']:.1f}% | {a['wrong_accepted']} | "
-            f"{a.get('tracked', 0)} |"
+            f"{a.get('tracked', 0)} | {a.get('quick', 0)} |"
         )
     if "sift" in s:
         sift = s["sift"]["latency_ms"]["total"]

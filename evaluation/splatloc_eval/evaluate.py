@@ -109,6 +109,7 @@ def evaluate_sequence(
             "retrieved": list(res.retrieved),
             "used_prior": res.used_prior,
             "tracked": bool(getattr(res, "tracked", False)),
+            "quick": bool(getattr(res, "quick", False)),
             "degraded": res.degraded,
             "query_warp": list(res.query_warp),
             "timings_ms": res.timings_ms,
@@ -131,6 +132,7 @@ def evaluate_sequence(
         ms = [r["timings_ms"][stage] for r in records if stage in r["timings_ms"]]
         if ms:
             summary[f"median_ms_{stage}"] = float(np.median(ms))
+    summary["quick_frames"] = sum(r["quick"] for r in records)
     return records, summary
 
 
@@ -365,7 +367,8 @@ def main(argv: list[str] | None = None) -> int:
         print(format_view_bins(bins))
     print(
         f"  median latency {summary.get('median_ms_total', float('nan')):.0f} ms; "
-        f"results in {a.out}/"
+        f"the quick first match decided {summary['quick_frames']} of "
+        f"{len(records)} frames; results in {a.out}/"
     )
     return 0
 

@@ -59,6 +59,23 @@ from .track import gray as to_gray
 from .track import start as start_tracks
 from .warp import extract_warped
 
+QUICK_SUPPORT: int = 2
+"""The quick first match (``LocalizerOptions.quick_keypoints``) goes on only from a
+pose with this many times ``min_inliers`` inliers: guided re-matching locks onto a
+near miss found by fewer (room viewpoint split, frame 60: 50 quick inliers 7 cm off
+became 194 guided, confidence 0.98; in full 160 inliers, 0.2 cm)."""
+
+QUICK_KEYPOINTS: dict[str, int] = {"xfeat": 0}
+"""Default ``LocalizerOptions.quick_keypoints`` per extractor network (the map's
+``model_name``); 768 for the others. ALIKED maps, quick against full (``splatloc-eval
+M.slmap DATA --option quick_keypoints=0``), 5cm/5deg and wrong poses: room test
+150 / 0 both, room viewpoint 129 / 0 both, apartment test 225 / 0 both, apartment
+viewpoint 183 / 6 against 182 / 6, Kinect-depth apartment viewpoint 162 / 0 both,
+must-reject 0 of 350 both; stages after extraction on the room test 47 -> 26 ms
+(README, "Decisions"). XFeat edge map (its two options): room test 149 / 1
+against 150 / 0, two quick poses 3 and 9 cm off that guided re-matching held (first
+inliers 83 and 72, inside the range of right ones), so off by default."""
+
 RATIO_TEST = {"xfeat": 0.9}
 """Default Lowe ratio per extractor network (the map's ``model_name``); 1.0 (off)
 for the others. ALIKED's neighbouring landmarks have similar descriptors, so a ratio
@@ -81,6 +98,14 @@ class LocalizerOptions:
     """Candidate landmarks matched per query."""
     mutual: bool = MUTUAL
     """Keep only mutual nearest neighbours (off: see :mod:`splatloc_rt.match`)."""
+    quick_keypoints: int | None = None
+    """A frame's first attempt matches first only its best this many keypoints,
+    against the landmarks' fused descriptors (no view layers: an eighth of the
+    products at 768 of 1536); guided re-matching then uses every keypoint and
+    layer. Only when that first pose has ``QUICK_SUPPORT`` times ``min_inliers``
+    inliers and is accepted does the attempt stop there; otherwise it matches in
+    full. 0 (or >= ``max_keypoints``): always in full; None: the map's
+    extractor's own (:data:`QUICK_KEYPOINTS`)."""
     ratio_test: float | None = None
     """Lowe ratio on descriptor distances (>= 1 disables); None: the map's
     extractor's own (:data:`RATIO_TEST`, else ``match.RATIO``: off)."""
@@ -211,6 +236,11 @@ class LocalizerOptions:
             v = getattr(self, name)
             if v is not None and (int(v) != v or v < 1):
                 raise ValueError(f"LocalizerOptions.{name} must be >= 1 or None")
+        q = self.quick_keypoints
+        if q is not None and (int(q) != q or q < 0):
+            raise ValueError(
+                "LocalizerOptions.quick_keypoints must be an int >= 0 or None"
+            )
         for name in (
             "min_inliers",
             "ransac_iterations",
@@ -323,6 +353,9 @@ class LocalizeResult:
     """True when the pose came from following the previous frame's landmarks by
     optical flow (video mode, ``LocalizerOptions.video_tracking``), with no
     extraction; ``confidence`` is then that of the localization they came from."""
+    quick: bool = False
+    """True when the quick first match decided the frame
+    (``LocalizerOptions.quick_keypoints``): the full match did not run."""
 
     @property
     def quat_wxyz(self) -> np.ndarray:
@@ -506,6 +539,11 @@ class Localizer:
                 RATIO_TEST.get(map_file.extractor.model_name, RATIO)
                 if opt.ratio_test is None
                 else opt.ratio_test
+            ),
+            quick_keypoints=(
+                QUICK_KEYPOINTS.get(map_file.extractor.model_name, 768)
+                if opt.quick_keypoints is None
+                else opt.quick_keypoints
             ),
         )
         cv2.setNumThreads(self.options.threads)
@@ -866,7 +904,7 @@ class Localizer:
         """Localize a prepared frame (:meth:`_prepare`, :meth:`_gravity`)."""
         timer = _Timer()
         turn = upright_turn_deg(gravity)
-        res = self._attempt(image, cam, prior, gravity, timer, turn)
+        res = self._attempt(image, cam, prior, gravity, timer, turn, quick=True)
         self._attempt_ms.append(timer.total()["total"])
         if not res.success and prior is None and not _flat(image):
             res = self._warped(image, cam, gravity, turn, timer, res)
@@ -968,10 +1006,13 @@ class Localizer:
         timer: _Timer,
         angle_deg: float = 0.0,
         scale: float = 1.0,
+        quick: bool = False,
     ) -> LocalizeResult:
         """One try on the query warped by (``angle_deg``, ``scale``) (:mod:`.warp`;
         (0, 1): as given); stage timings add up in ``timer`` over the tries. Each
-        stage that leaves too little for the next ends the try with its reason."""
+        stage that leaves too little for the next ends the try with its reason.
+        ``quick``: first with ``LocalizerOptions.quick_keypoints`` (the first
+        attempt of a frame)."""
         o = self.options
         kp, desc = self._extract(image, angle_deg, scale, o.max_keypoints, timer)
         facts = {"num_keypoints": len(kp), "degraded": self._lean}
@@ -985,15 +1026,44 @@ class Localizer:
             return _failed(
                 "no landmarks visible from the retrieved keyframes or the prior", facts
             )
-        lm_desc, views, qi, li = self._match(desc, ids, timer)
-        facts.update(num_candidates=len(ids), num_matches=len(qi))
+        facts["num_candidates"] = len(ids)
+        with timer.stage("decode"):
+            lm_desc = self._descriptors(ids)
+        views = None  # the view layers, decoded when first needed
+        if quick and 0 < o.quick_keypoints < len(kp):
+            with timer.stage("match"):
+                qi, li = self._match(desc[: o.quick_keypoints], lm_desc, [])
+            with timer.stage("pnp"):
+                first = estimate_pose(kp[qi], self._xyz[ids[li]], cam, self._pose_pnp)
+            if first.num_inliers >= QUICK_SUPPORT * o.min_inliers:
+                views = self._views(ids, timer)
+                res = self._solve(kp, desc, lm_desc, views, ids, cam, qi, li, timer,
+                                  facts, retrieved, prior, gravity, (angle_deg, scale),
+                                  first)  # fmt: skip
+                if res.success:
+                    return replace(res, quick=True)
+        views = self._views(ids, timer) if views is None else views
+        with timer.stage("match"):
+            qi, li = self._match(desc, lm_desc, views)
+        return self._solve(kp, desc, lm_desc, views, ids, cam, qi, li, timer,
+                           facts, retrieved, prior, gravity, (angle_deg, scale))  # fmt: skip
+
+    def _solve(self, kp, desc, lm_desc, views, ids, cam, qi, li, timer, facts,
+               retrieved, prior, gravity, warp, first=None) -> LocalizeResult:  # fmt: skip
+        """The try's pose from first-round matches (query indices ``qi``,
+        candidate indices ``li``, best first): PnP (unless ``first``, its result,
+        is given), guided re-matching over every keypoint and layer, the
+        acceptance rules."""
+        facts = {**facts, "num_matches": len(qi)}
         if len(qi) < self.options.min_inliers:
             return _failed(
                 f"{len(qi)} matches, fewer than min_inliers "
                 f"{self.options.min_inliers}: an unmapped or textureless view",
                 facts,
             )
-        pnp, pq, pl = self._pose(kp, desc, lm_desc, views, ids, cam, qi, li, timer)
+        pnp, pq, pl = self._pose(
+            kp, desc, lm_desc, views, ids, cam, qi, li, timer, first
+        )
         facts["num_matches"] = len(pq)
         with timer.stage("accept"):
             verdict = assess(
@@ -1003,7 +1073,7 @@ class Localizer:
                 first_points2d=kp[qi], first_landmark_ids=ids[li], gravity=gravity,
             )  # fmt: skip
         rows = np.c_[kp[pq], ids[pl], pnp.inlier_mask].astype(np.float32)
-        return _judged(pnp, verdict, rows, facts, (float(angle_deg), float(scale)))
+        return _judged(pnp, verdict, rows, facts, (float(warp[0]), float(warp[1])))
 
     def _extract(
         self,
@@ -1022,39 +1092,41 @@ class Localizer:
             )
         return feats.keypoints[:n_kp], feats.descriptors[:n_kp]
 
-    def _match(
-        self, desc: np.ndarray, ids: np.ndarray, timer: _Timer
-    ) -> tuple[np.ndarray, list[np.ndarray], np.ndarray, np.ndarray]:
-        """(candidates' descriptors, their view descriptor layers, query indices,
-        candidate indices): the nearest-neighbour matches best first, as PROSAC
-        samples them (``LocalizerOptions.prosac_order``). A candidate with view
-        descriptors in the map (virtual close-ups) matches by the most similar of
-        its own."""
-        o = self.options
+    def _views(self, ids: np.ndarray, timer: _Timer) -> list[np.ndarray]:
+        """The candidates' view descriptor layers (virtual close-ups)."""
         with timer.stage("decode"):
-            lm_desc = self._descriptors(ids)
-            views = self._descriptors.views(ids)
-        with timer.stage("match"):
-            m = match_descriptors(
-                desc,
-                lm_desc,
-                mutual=o.mutual,
-                ratio=o.ratio_test,
-                min_similarity=o.min_similarity,
-                views=views,
-                pool=self._pool,
-            )
-            quality = m.margin if o.prosac_order == "margin" else m.similarity
-            order = np.argsort(-quality, kind="stable")
-        return lm_desc, views, m.query[order], m.landmark[order]
+            return self._descriptors.views(ids)
 
-    def _pose(self, kp, desc, lm_desc, views, ids, cam, qi, li, timer):
-        """(pose, query indices, candidate indices): PnP on the matches; from a pose
-        with ``min_inliers`` inliers, guided re-matching (``guided_radius_px``) and
-        the better of the two poses with its matches."""
+    def _match(
+        self, desc: np.ndarray, lm_desc: np.ndarray, views: list[np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(query indices, candidate indices): the nearest-neighbour matches best
+        first, as PROSAC samples them (``LocalizerOptions.prosac_order``). A
+        candidate with view descriptors (``views``: virtual close-ups) matches by
+        the most similar of its own."""
         o = self.options
-        with timer.stage("pnp"):
-            pnp = estimate_pose(kp[qi], self._xyz[ids[li]], cam, self._pose_pnp)
+        m = match_descriptors(
+            desc,
+            lm_desc,
+            mutual=o.mutual,
+            ratio=o.ratio_test,
+            min_similarity=o.min_similarity,
+            views=views,
+            pool=self._pool,
+        )
+        quality = m.margin if o.prosac_order == "margin" else m.similarity
+        order = np.argsort(-quality, kind="stable")
+        return m.query[order], m.landmark[order]
+
+    def _pose(self, kp, desc, lm_desc, views, ids, cam, qi, li, timer, pnp=None):
+        """(pose, query indices, candidate indices): PnP on the matches (unless
+        ``pnp``, its result, is given); from a pose with ``min_inliers`` inliers,
+        guided re-matching (``guided_radius_px``) and the better of the two poses
+        with its matches."""
+        o = self.options
+        if pnp is None:
+            with timer.stage("pnp"):
+                pnp = estimate_pose(kp[qi], self._xyz[ids[li]], cam, self._pose_pnp)
         if o.guided_radius_px > 0 and pnp.success and pnp.num_inliers >= o.min_inliers:
             with timer.stage("guided"):
                 pnp, qi, li = self._guided(
