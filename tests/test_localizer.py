@@ -101,7 +101,7 @@ def test_quick_first_match_and_the_full_one_after_a_weak_quick_pose(
     monkeypatch.setattr(localizer, "match_descriptors", spy)
     with Localizer.from_file(e2e_map, LocalizerOptions(quick_keypoints=0)) as loc:
         full = loc.localize(f.rgb, f.camera)
-    (n, layers), = calls
+    ((n, layers),) = calls
     assert full.success and n == full.num_keypoints > 200
     calls.clear()
     with Localizer.from_file(e2e_map, LocalizerOptions(quick_keypoints=200)) as loc:

@@ -1037,23 +1037,29 @@ class Localizer:
                 first = estimate_pose(kp[qi], self._xyz[ids[li]], cam, self._pose_pnp)
             if first.num_inliers >= QUICK_SUPPORT * o.min_inliers:
                 views = self._views(ids, timer)
-                res = self._solve(kp, desc, lm_desc, views, ids, cam, qi, li, timer,
-                                  facts, retrieved, prior, gravity, (angle_deg, scale),
-                                  first)  # fmt: skip
+                res = self._solve(
+                    kp, desc, lm_desc, views, ids, cam, qi, li, timer, facts,
+                    (retrieved, prior, gravity, (angle_deg, scale)), first,
+                )  # fmt: skip
                 if res.success:
                     return replace(res, quick=True)
         views = self._views(ids, timer) if views is None else views
         with timer.stage("match"):
             qi, li = self._match(desc, lm_desc, views)
-        return self._solve(kp, desc, lm_desc, views, ids, cam, qi, li, timer,
-                           facts, retrieved, prior, gravity, (angle_deg, scale))  # fmt: skip
+        return self._solve(
+            kp, desc, lm_desc, views, ids, cam, qi, li, timer, facts,
+            (retrieved, prior, gravity, (angle_deg, scale)),
+        )  # fmt: skip
 
-    def _solve(self, kp, desc, lm_desc, views, ids, cam, qi, li, timer, facts,
-               retrieved, prior, gravity, warp, first=None) -> LocalizeResult:  # fmt: skip
+    def _solve(
+        self, kp, desc, lm_desc, views, ids, cam, qi, li, timer, facts, query,
+        first=None,
+    ) -> LocalizeResult:  # fmt: skip
         """The try's pose from first-round matches (query indices ``qi``,
         candidate indices ``li``, best first): PnP (unless ``first``, its result,
         is given), guided re-matching over every keypoint and layer, the
-        acceptance rules."""
+        acceptance rules. ``query``: (retrieved keyframes, prior, gravity, warp)."""
+        retrieved, prior, gravity, warp = query
         facts = {**facts, "num_matches": len(qi)}
         if len(qi) < self.options.min_inliers:
             return _failed(
