@@ -1033,8 +1033,7 @@ class Localizer:
         if quick and 0 < o.quick_keypoints < len(kp):
             with timer.stage("match"):
                 qi, li = self._match(desc[: o.quick_keypoints], lm_desc, [])
-            with timer.stage("pnp"):
-                first = estimate_pose(kp[qi], self._xyz[ids[li]], cam, self._pose_pnp)
+            first = self._first_pose(kp, ids, cam, qi, li, timer)
             if first.num_inliers >= QUICK_SUPPORT * o.min_inliers:
                 views = self._views(ids, timer)
                 res = self._solve(
@@ -1056,8 +1055,8 @@ class Localizer:
         first=None,
     ) -> LocalizeResult:  # fmt: skip
         """The try's pose from first-round matches (query indices ``qi``,
-        candidate indices ``li``, best first): PnP (unless ``first``, its result,
-        is given), guided re-matching over every keypoint and layer, the
+        candidate indices ``li``, best first): PnP (unless ``first``, the quick
+        branch's, is given), guided re-matching over every keypoint and layer, the
         acceptance rules. ``query``: (retrieved keyframes, prior, gravity, warp)."""
         retrieved, prior, gravity, warp = query
         facts = {**facts, "num_matches": len(qi)}
@@ -1067,8 +1066,10 @@ class Localizer:
                 f"{self.options.min_inliers}: an unmapped or textureless view",
                 facts,
             )
+        if first is None:
+            first = self._first_pose(kp, ids, cam, qi, li, timer)
         pnp, pq, pl = self._pose(
-            kp, desc, lm_desc, views, ids, cam, qi, li, timer, first
+            first, kp, desc, lm_desc, views, ids, cam, qi, li, timer
         )
         facts["num_matches"] = len(pq)
         with timer.stage("accept"):
@@ -1124,15 +1125,16 @@ class Localizer:
         order = np.argsort(-quality, kind="stable")
         return m.query[order], m.landmark[order]
 
-    def _pose(self, kp, desc, lm_desc, views, ids, cam, qi, li, timer, pnp=None):
-        """(pose, query indices, candidate indices): PnP on the matches (unless
-        ``pnp``, its result, is given); from a pose with ``min_inliers`` inliers,
-        guided re-matching (``guided_radius_px``) and the better of the two poses
-        with its matches."""
+    def _first_pose(self, kp, ids, cam, qi, li, timer) -> PnPResult:
+        """RANSAC PnP on first-round matches (lean under the latency budget)."""
+        with timer.stage("pnp"):
+            return estimate_pose(kp[qi], self._xyz[ids[li]], cam, self._pose_pnp)
+
+    def _pose(self, pnp, kp, desc, lm_desc, views, ids, cam, qi, li, timer):
+        """(pose, query indices, candidate indices) from the first pose ``pnp``:
+        with ``min_inliers`` inliers, guided re-matching (``guided_radius_px``) and
+        the better of the two poses with its matches."""
         o = self.options
-        if pnp is None:
-            with timer.stage("pnp"):
-                pnp = estimate_pose(kp[qi], self._xyz[ids[li]], cam, self._pose_pnp)
         if o.guided_radius_px > 0 and pnp.success and pnp.num_inliers >= o.min_inliers:
             with timer.stage("guided"):
                 pnp, qi, li = self._guided(
