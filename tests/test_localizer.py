@@ -89,29 +89,38 @@ def test_quick_first_match_and_the_full_one_after_a_weak_quick_pose(
     """The first attempt matches its best ``quick_keypoints`` against the fused
     descriptors alone and keeps that pose; a quick pose with fewer than
     QUICK_SUPPORT x min_inliers inliers is matched again in full, as with the
-    cascade off: same pose."""
+    cascade off: same pose. The quick pose's PnP is lean (no local optimisation),
+    the full one's is not."""
     f = e2e_scene.train[10]
-    calls = []
-    real = localizer.match_descriptors
+    calls, pnps = [], []
+    real, real_pnp = localizer.match_descriptors, localizer.estimate_pose
 
     def spy(q, lm, **kw):
         calls.append((len(q), len(kw["views"])))
         return real(q, lm, **kw)
 
+    def pnp_spy(p2, p3, cam, opt):
+        pnps.append(opt.local_optimization)
+        return real_pnp(p2, p3, cam, opt)
+
     monkeypatch.setattr(localizer, "match_descriptors", spy)
+    monkeypatch.setattr(localizer, "estimate_pose", pnp_spy)
     with Localizer.from_file(e2e_map, LocalizerOptions(quick_keypoints=0)) as loc:
         full = loc.localize(f.rgb, f.camera)
     ((n, layers),) = calls
-    assert full.success and n == full.num_keypoints > 200
+    assert full.success and n == full.num_keypoints > 200 and pnps == [True]
     calls.clear()
+    pnps.clear()
     with Localizer.from_file(e2e_map, LocalizerOptions(quick_keypoints=200)) as loc:
         quick = loc.localize(f.rgb, f.camera)
         assert calls == [(200, 0)] and quick.success and quick.quick
+        assert pnps == [False]
         assert pose_error(quick.cam_from_world, invert_pose(f.T_wc))[0] < 0.01
         calls.clear()
+        pnps.clear()
         monkeypatch.setattr(localizer, "QUICK_SUPPORT", 10_000)
         weak = loc.localize(f.rgb, f.camera)
-    assert calls == [(200, 0), (n, layers)]
+    assert calls == [(200, 0), (n, layers)] and pnps == [False, True]
     assert np.array_equal(weak.cam_from_world, full.cam_from_world)
     assert weak.num_inliers == full.num_inliers and not (weak.quick or full.quick)
 

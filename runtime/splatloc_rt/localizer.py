@@ -1033,7 +1033,7 @@ class Localizer:
         if quick and 0 < o.quick_keypoints < len(kp):
             with timer.stage("match"):
                 qi, li = self._match(desc[: o.quick_keypoints], lm_desc, [])
-            first = self._first_pose(kp, ids, cam, qi, li, timer)
+            first = self._first_pose(kp, ids, cam, qi, li, timer, lean=True)
             if first.num_inliers >= QUICK_SUPPORT * o.min_inliers:
                 views = self._views(ids, timer)
                 res = self._solve(
@@ -1125,10 +1125,15 @@ class Localizer:
         order = np.argsort(-quality, kind="stable")
         return m.query[order], m.landmark[order]
 
-    def _first_pose(self, kp, ids, cam, qi, li, timer) -> PnPResult:
-        """RANSAC PnP on first-round matches (lean under the latency budget)."""
+    def _first_pose(self, kp, ids, cam, qi, li, timer, lean=False) -> PnPResult:
+        """RANSAC PnP on first-round matches, lean (no USAC local optimisation)
+        under the latency budget or when ``lean``: the quick match's pose is only
+        the seed of guided re-matching, whose refinement on every keypoint decides
+        (room test split beside LO: PnP 13.6 -> 4.9 ms median; on five splits no
+        verdict changed, poses within 0.4 cm: README, "Decisions")."""
+        opt = self._lean_pnp if lean else self._pose_pnp
         with timer.stage("pnp"):
-            return estimate_pose(kp[qi], self._xyz[ids[li]], cam, self._pose_pnp)
+            return estimate_pose(kp[qi], self._xyz[ids[li]], cam, opt)
 
     def _pose(self, pnp, kp, desc, lm_desc, views, ids, cam, qi, li, timer):
         """(pose, query indices, candidate indices) from the first pose ``pnp``:
