@@ -102,10 +102,11 @@ class LocalizerOptions:
     """A frame's first attempt matches first only its best this many keypoints,
     against the landmarks' fused descriptors (no view layers: an eighth of the
     products at 768 of 1536); guided re-matching then uses every keypoint and
-    layer. Only when that first pose has ``QUICK_SUPPORT`` times ``min_inliers``
-    inliers and is accepted does the attempt stop there; otherwise it matches in
-    full. 0 (or >= ``max_keypoints``): always in full; None: the map's
-    extractor's own (:data:`QUICK_KEYPOINTS`)."""
+    layer. That first pose's RANSAC is lean (no USAC local optimisation): it
+    only seeds the guided step. Only when it has ``QUICK_SUPPORT`` times
+    ``min_inliers`` inliers and the guided pose is accepted does the attempt stop
+    there; otherwise it matches in full. 0 (or >= ``max_keypoints``): always in
+    full; None: the map's extractor's own (:data:`QUICK_KEYPOINTS`)."""
     ratio_test: float | None = None
     """Lowe ratio on descriptor distances (>= 1 disables); None: the map's
     extractor's own (:data:`RATIO_TEST`, else ``match.RATIO``: off)."""
