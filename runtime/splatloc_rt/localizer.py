@@ -1031,6 +1031,7 @@ class Localizer:
         with timer.stage("decode"):
             lm_desc = self._descriptors(ids)
         views = None  # the view layers, decoded when first needed
+        query = (retrieved, prior, gravity, (angle_deg, scale))
         if quick and 0 < o.quick_keypoints < len(kp):
             with timer.stage("match"):
                 qi, li = self._match(desc[: o.quick_keypoints], lm_desc, [])
@@ -1038,8 +1039,8 @@ class Localizer:
             if first.num_inliers >= QUICK_SUPPORT * o.min_inliers:
                 views = self._views(ids, timer)
                 res = self._solve(
-                    kp, desc, lm_desc, views, ids, cam, qi, li, timer, facts,
-                    (retrieved, prior, gravity, (angle_deg, scale)), first,
+                    kp, desc, lm_desc, views, ids, cam, qi, li, timer, facts, query,
+                    first,
                 )  # fmt: skip
                 if res.success:
                     return replace(res, quick=True)
@@ -1047,8 +1048,7 @@ class Localizer:
         with timer.stage("match"):
             qi, li = self._match(desc, lm_desc, views)
         return self._solve(
-            kp, desc, lm_desc, views, ids, cam, qi, li, timer, facts,
-            (retrieved, prior, gravity, (angle_deg, scale)),
+            kp, desc, lm_desc, views, ids, cam, qi, li, timer, facts, query
         )  # fmt: skip
 
     def _solve(
