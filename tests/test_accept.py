@@ -292,6 +292,16 @@ def test_fit_weights_separates_labels():
     w = fit_weights(pos, neg)
     assert len(w) == len(FEATURES) + 1
     assert w[1 + FEATURES.index("coverage")] > 1.0
+    # a dropped feature gets weight 0, the others fit as if it read 0 everywhere
+    w = fit_weights(pos, neg, drop=("coverage",))
+    assert w[1 + FEATURES.index("coverage")] == 0.0
+
+    def blind(recs: list[dict]) -> list[dict]:
+        return [{**r, "evidence": {**r["evidence"], "coverage": 0.0}} for r in recs]
+
+    assert w == fit_weights(blind(pos), blind(neg))
+    with pytest.raises(ValueError, match=r"cannot drop \['bogus'\]: the features"):
+        fit_weights(pos, neg, drop=("bogus",))
 
 
 def test_a_wrong_pose_costs_more_until_none_is_accepted():

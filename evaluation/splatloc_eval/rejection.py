@@ -398,13 +398,18 @@ def fit_weights(
     negatives: list[dict],
     l2: float = 0.1,
     negative_weight: float = 1.0,
+    drop: tuple[str, ...] = (),
 ) -> tuple[float, ...]:
     """Logistic (Platt) weights, intercept first: label 1 when the hypothesis is
     within 5 cm / 5 deg. ``positives_pool``: records with ground truth (both labels
     occur); ``negatives``: must-reject records (label 0 unless a blurred or exposed
     frame's hypothesis is right about its source frame). Only records with a
     hypothesis take part; a wrong one counts ``negative_weight`` times (a wrong pose
-    is worse than none). Newton's method with an L2 penalty on the weights."""
+    is worse than none). ``drop``: :data:`FEATURES` left out of the model (weight
+    0). Newton's method with an L2 penalty on the weights."""
+    unknown = sorted(set(drop) - set(FEATURES))
+    if unknown:
+        raise ValueError(f"cannot drop {unknown}: the features are {list(FEATURES)}")
     tm, rd = VIEW_BIN_THRESHOLD
     recs, y = [], []
     for r in positives_pool + negatives:
@@ -412,6 +417,7 @@ def fit_weights(
             recs.append(r)
             y.append(float(r["h_t_err_m"] <= tm and r["h_r_err_deg"] <= rd))
     X = np.c_[np.ones(len(recs)), _design(recs)]
+    X[:, 1:] *= [f not in drop for f in FEATURES]  # a zero column fits weight 0
     y = np.array(y)
     sw = np.where(y > 0, 1.0, float(negative_weight))
     w = np.zeros(X.shape[1])
@@ -441,14 +447,14 @@ def wrong_accepts(records: list[dict], weights, opts) -> tuple[int, int]:
 
 
 def choose_weights(
-    pos: list[dict], neg: list[dict], opts
+    pos: list[dict], neg: list[dict], opts, drop: tuple[str, ...] = ()
 ) -> tuple[float, tuple[float, ...]]:
     """The weights of the first cost in :data:`NEGATIVE_WEIGHTS` that accepts no
     wrong hypothesis of the calibration data itself at ``opts.min_confidence`` (a
     cost-1 fit of an XFeat map accepted far views 5-25 cm off); the last if none
-    does. Returns (cost, weights)."""
+    does; ``drop`` as in :func:`fit_weights`. Returns (cost, weights)."""
     for cost in NEGATIVE_WEIGHTS:
-        w = fit_weights(pos, neg, negative_weight=cost)
+        w = fit_weights(pos, neg, negative_weight=cost, drop=drop)
         if wrong_accepts(pos + neg, w, opts)[1] == 0:
             break
     return cost, w
@@ -463,6 +469,15 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     f = sub.add_parser("fit", help="fit confidence weights (calibration runs only)")
     f.add_argument("runs", nargs="+", type=Path)
+    f.add_argument(
+        "--drop",
+        action="append",
+        default=[],
+        choices=FEATURES,
+        metavar="FEATURE",
+        help="leave this evidence out of the model (weight 0; repeatable); the "
+        "ALIKED weights drop retrieval_agrees (README, Rejection)",
+    )
     t = sub.add_parser("table", help="legacy vs new rule per run")
     t.add_argument("runs", nargs="+", type=Path)
     g = sub.add_parser("plot", help="curve of each run into one PNG")
@@ -478,7 +493,7 @@ def main(argv: list[str] | None = None) -> int:
             fr, rj = load_run(r)
             pos += fr
             neg += rj
-        cost, w = choose_weights(pos, neg, opts)
+        cost, w = choose_weights(pos, neg, opts, drop=tuple(a.drop))
         right, wrong = wrong_accepts(pos + neg, w, opts)
         print(
             f"weights (intercept, {', '.join(FEATURES)}), wrong hypotheses weighted "

@@ -62,20 +62,25 @@ FEATURES: tuple[str, ...] = (
 """Names of the evidence the confidence model weighs, in the order of ``weights``."""
 
 DEFAULT_WEIGHTS: tuple[float, ...] = (
-    -0.685,
-    -0.125,
-    8.222,
-    -0.299,
-    -1.329,
-    -0.518,
-    4.732,
-    1.543,
-    -9.996,
+    -1.147,
+    -0.434,
+    9.944,
+    0.896,
+    1.035,
+    -1.038,
+    6.074,
+    0.0,
+    -7.708,
 )
 """Intercept then one weight per :data:`FEATURES` entry, fitted on calibration runs
-of an ALIKED map only (the room's viewpoint split, another room seed 2 and 20
-synthetic frames per kind; ``python -m splatloc_eval.rejection fit``, README
-"Rejection"). Refit them when matching or PnP change what inlier ratios and
+of an ALIKED map only (the demo's room map on the room's viewpoint split, another
+room seed 2 and 20 synthetic frames per kind; ``python -m splatloc_eval.rejection
+fit CAL --drop retrieval_agrees``, README "Rejection"). ``retrieval_agrees`` is
+left out: it asks whether the pose sits near a keyframe retrieval returned, a prior
+that the query walks the mapping path, which is what off-path views do not do. On
+the Kinect-depth apartment's viewpoint split every right hypothesis the previous
+weights rejected for confidence had it at 0 (7 frames; a zoomed close-up 1.2 cm
+off scored 0.22). Refit them when matching or PnP change what inlier ratios and
 reprojection errors look like."""
 
 EXTRACTOR_WEIGHTS: dict[str, tuple[float, ...]] = {
