@@ -21,7 +21,9 @@ and an ``ambiguous`` flag:
   landmarks it sees; ``keyframe_agreement`` is the share of inliers among them and
   ``predicted_recall`` the share of those predicted in the image that are inliers
   (a pose on a twin predicts the twin's surroundings, which are not matched);
-- **retrieval agreement**: whether a retrieved keyframe is among those nearest pose A;
+- **retrieval agreement**: whether a retrieved keyframe is among those nearest pose A
+  (weighed by the XFeat weights only: for ALIKED it penalised off-path views,
+  :data:`DEFAULT_WEIGHTS`);
 - **reprojection**: mean inlier reprojection error over the RANSAC threshold (poses
   fitted to repeated texture elsewhere leave larger residuals than right ones);
 - **gravity** (only when the caller passes the device's measured gravity): the pose
