@@ -1,6 +1,8 @@
 """The classical SIFT + PnP baseline: exact lifting, near-perfect poses on mapping
 keyframes, centimetre poses on the test split, reasons on failure, clear errors."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -137,6 +139,17 @@ def test_gray_input_gives_the_same_pose(tiny, loc):
     np.testing.assert_allclose(gray.cam_from_world, rgb.cam_from_world, atol=1e-9)
 
 
+def test_close_stops_the_match_threads_and_keeps_the_pose(tiny, sift_map):
+    f = tiny.train[10]
+    with SiftLocalizer(sift_map, replace(sift_map.config, threads=2)) as two:
+        pooled = two.localize(f.rgb, f.camera)
+        assert two._pool is not None
+    assert two._pool is None  # the threads are gone; one-thread matching is exact
+    after = two.localize(f.rgb, f.camera)
+    assert pooled.success and after.success
+    np.testing.assert_array_equal(after.cam_from_world, pooled.cam_from_world)
+
+
 def test_test_split_localizes_to_centimetres(tiny, loc):
     records, summary = evaluate_sequence(loc, tiny.test, progress=False)
     assert summary["queries"] == len(tiny.test)
@@ -192,8 +205,6 @@ def test_bad_input_is_explained(tiny, loc, sift_map):
 
 
 def test_mutual_check_keeps_a_subset_and_still_localizes(tiny, sift_map, loc):
-    from dataclasses import replace
-
     mutual = SiftLocalizer(sift_map, replace(sift_map.config, mutual=True))
     f = tiny.test[5]
     a, b = loc.localize(f.rgb, f.camera), mutual.localize(f.rgb, f.camera)

@@ -77,3 +77,14 @@ def test_is_right_is_the_5cm_5deg_rule_on_accepted_poses():
     assert is_right(SimpleNamespace(success=True, cam_from_world=near), truth)
     assert not is_right(SimpleNamespace(success=True, cam_from_world=far), truth)
     assert not is_right(SimpleNamespace(success=False, cam_from_world=near), truth)
+
+
+def test_within_is_inclusive_like_the_recalls_and_counts_failures_wrong():
+    from splatloc_eval.metrics import summarize, within
+
+    t = np.array([0.05, 0.0501, 0.01, np.inf])
+    r = np.array([5.0, 1.0, 5.01, np.inf])
+    np.testing.assert_array_equal(within(t, r), [True, False, False, False])
+    assert within(0.05, 5.0) and not within(np.inf, 0.0)
+    # the one rule: the 5cm/5deg recall counts exactly the poses within it
+    assert summarize(t, r)["recall_5cm_5deg"] == within(t, r).mean()

@@ -50,7 +50,7 @@ from splatloc_train.data import open_dataset
 from splatloc_train.workspace import write_json
 
 from .evaluate import localizer_option
-from .metrics import summarize
+from .metrics import summarize, within
 
 STAGES = (*LOCALIZER_STAGES, "after_extract", "total")
 """Stages reported; ``after_extract`` is ``total`` less ``extract`` (issue 15's
@@ -270,6 +270,8 @@ def run(
             )  # fmt: skip
     if other:
         other.close()
+    if sift_loc is not None:
+        sift_loc.close()
     mem = {name: loc.memory_report() for name, loc in locs.items()}
     for loc in locs.values():
         loc.close()
@@ -333,7 +335,7 @@ def setting_summary(rs: list[dict]) -> dict:
         np.array([r["t_err_m"] for r in rs]), np.array([r["r_err_deg"] for r in rs])
     )
     acc["wrong_accepted"] = sum(
-        r["success"] and not (r["t_err_m"] < 0.05 and r["r_err_deg"] < 5) for r in rs
+        r["success"] and not within(r["t_err_m"], r["r_err_deg"]) for r in rs
     )
     acc["tracked"] = sum(bool(r.get("tracked")) for r in rs)
     acc["quick"] = sum(bool(r.get("quick")) for r in rs)

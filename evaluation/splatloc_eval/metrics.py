@@ -64,13 +64,20 @@ VIEW_BIN_THRESHOLD: tuple[float, float] = (0.05, 5.0)
 """Recall threshold of the viewpoint bins (5cm/5deg) and of a wrong pose."""
 
 
+def within(t_err_m, r_err_deg):
+    """Errors (scalars or arrays; inf for a failure) within
+    :data:`VIEW_BIN_THRESHOLD`: the one definition of a right pose that every
+    right / wrong count uses (an accepted pose outside it is a wrong one)."""
+    tm, rd = VIEW_BIN_THRESHOLD
+    return (np.asarray(t_err_m) <= tm) & (np.asarray(r_err_deg) <= rd)
+
+
 def is_right(result, true_cam_from_world: np.ndarray) -> bool:
     """A localize result is accepted and within :data:`VIEW_BIN_THRESHOLD` of the
     truth (the benchmarks' right / wrong count)."""
     if not result.success:
         return False
-    t, r = pose_error(result.cam_from_world, true_cam_from_world)
-    return t <= VIEW_BIN_THRESHOLD[0] and r <= VIEW_BIN_THRESHOLD[1]
+    return bool(within(*pose_error(result.cam_from_world, true_cam_from_world)))
 
 
 def view_bins(
@@ -104,8 +111,7 @@ def view_bins(
             "view_bins needs five (N,) arrays, got "
             f"{[x.shape for x in (t, r, s, a, res)]}"
         )
-    tm, rd = VIEW_BIN_THRESHOLD
-    correct = (t <= tm) & (r <= rd)
+    correct = within(t, r)
     wrong = np.isfinite(t) & ~correct
     feasible = (res >= FEASIBLE_FRACTION) & np.isfinite(s) & np.isfinite(a)
     ratio = np.exp2(np.abs(np.where(np.isfinite(s), s, 0.0)))

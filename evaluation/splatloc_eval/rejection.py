@@ -40,7 +40,7 @@ import numpy as np
 
 from splatloc_rt.accept import FEATURES, confidence_of
 
-from .metrics import VIEW_BIN_THRESHOLD
+from .metrics import within
 
 KINDS: tuple[str, ...] = ("blank", "noise", "blur", "overexposed", "underexposed")
 """Synthetic must-reject kinds, made from the evaluated split's frames."""
@@ -176,7 +176,6 @@ def _floor_ok(recs: list[dict], opts) -> np.ndarray:
 def _arrays(recs: list[dict], opts, weights=None) -> dict[str, np.ndarray]:
     """Per-record arrays of the rule's inputs; ``weights``: the confidence those
     weights give the recorded evidence instead of the recorded confidence."""
-    tm, rd = VIEW_BIN_THRESHOLD
     t = np.array([r["h_t_err_m"] for r in recs], float)
     r_ = np.array([r["h_r_err_deg"] for r in recs], float)
     if weights is None:
@@ -190,7 +189,7 @@ def _arrays(recs: list[dict], opts, weights=None) -> dict[str, np.ndarray]:
         "floor": _floor_ok(recs, opts),
         "amb": np.array([r.get("ambiguous", False) for r in recs], bool),
         "conf": np.array(conf, float),
-        "correct": (t <= tm) & (r_ <= rd),
+        "correct": within(t, r_),
         "success": np.array([r["success"] for r in recs], bool),
     }
 
@@ -410,12 +409,11 @@ def fit_weights(
     unknown = sorted(set(drop) - set(FEATURES))
     if unknown:
         raise ValueError(f"cannot drop {unknown}: the features are {list(FEATURES)}")
-    tm, rd = VIEW_BIN_THRESHOLD
     recs, y = [], []
     for r in positives_pool + negatives:
         if r.get("has_hypothesis") and r.get("evidence"):
             recs.append(r)
-            y.append(float(r["h_t_err_m"] <= tm and r["h_r_err_deg"] <= rd))
+            y.append(float(within(r["h_t_err_m"], r["h_r_err_deg"])))
     X = np.c_[np.ones(len(recs)), _design(recs)]
     X[:, 1:] *= [f not in drop for f in FEATURES]  # a zero column fits weight 0
     y = np.array(y)

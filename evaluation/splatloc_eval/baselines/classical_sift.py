@@ -343,6 +343,19 @@ class SiftLocalizer:
         t = self.config.threads
         self._pool = ThreadPoolExecutor(t, "sift-match") if t > 1 else None
 
+    def __enter__(self) -> SiftLocalizer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop the match threads (as :meth:`splatloc_rt.Localizer.close`); the
+        map stays readable, further ``localize`` calls match on one thread."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
     def memory_bytes(self) -> int:
         """Bytes of the map arrays held (the localizer keeps no other state)."""
         return self.map.memory_bytes()

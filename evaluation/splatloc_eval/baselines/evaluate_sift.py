@@ -64,14 +64,14 @@ def main(argv: list[str] | None = None) -> int:
     train = open_dataset(a.train_data).train if a.train_data else ds.train
     sift_map = SiftMap.build(train, progress=False)
     t0 = time.perf_counter()
-    loc = SiftLocalizer(sift_map)
-    records, summary = evaluate_sequence(loc, ds[a.split])
-    summary["wall_s"] = time.perf_counter() - t0
-    rejects = []
-    if a.must_reject or a.reject_synthetic:
-        others = [(d, open_dataset(d)["test"]) for d in a.must_reject]
-        items = must_reject_items(ds[a.split], others, a.reject_synthetic)
-        rejects = evaluate_must_reject(loc, items)
+    with SiftLocalizer(sift_map) as loc:
+        records, summary = evaluate_sequence(loc, ds[a.split])
+        summary["wall_s"] = time.perf_counter() - t0
+        rejects = []
+        if a.must_reject or a.reject_synthetic:
+            others = [(d, open_dataset(d)["test"]) for d in a.must_reject]
+            items = must_reject_items(ds[a.split], others, a.reject_synthetic)
+            rejects = evaluate_must_reject(loc, items)
     summary["rejection"] = rejection_summary(records, rejects, loc.config)
     write_rejection(a.out, rejects, summary["rejection"])
     summary["peak_rss_mb"] = peak_resident_bytes() / 2**20
