@@ -37,7 +37,7 @@ SETTINGS = {
 def child(map_path: str, data: str, options: list[str], limit: bool) -> None:
     """Localize every test frame once after 3 warm-up frames; one JSON line each."""
     import splatloc_rt.localizer as localizer
-    from splatloc_eval.evaluate import localizer_option
+    from splatloc_eval.evaluate import localizer_options
     from splatloc_eval.metrics import is_right
     from splatloc_rt.geometry import invert_pose
     from splatloc_train.data import open_dataset
@@ -47,7 +47,7 @@ def child(map_path: str, data: str, options: list[str], limit: bool) -> None:
     seq = open_dataset(data, "auto")["test"]
     frames = [seq[i] for i in range(len(seq))]
     loc = localizer.Localizer.from_file(
-        map_path, localizer.LocalizerOptions(**dict(map(localizer_option, options)))
+        map_path, localizer.LocalizerOptions(**localizer_options(options))
     )
     for f in frames[:3]:
         loc.localize(f.rgb, f.camera)
@@ -61,23 +61,17 @@ def child(map_path: str, data: str, options: list[str], limit: bool) -> None:
 
 
 def main() -> None:
-    from splatloc_eval.evaluate import localizer_option
+    from splatloc_eval.evaluate import add_option_argument, localizer_options
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("map", help=".slmap file")
     p.add_argument("data", help="dataset folder; its test split is localized")
-    p.add_argument(
-        "--option", action="append", default=[], metavar="NAME=VALUE",
-        help="a LocalizerOptions field (repeatable), as in splatloc-eval",
-    )  # fmt: skip
+    add_option_argument(p, "a LocalizerOptions field (repeatable), as in splatloc-eval")
     p.add_argument("--child", choices=["limit", "nolimit"], help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.child:
         return child(a.map, a.data, a.option, a.child == "limit")
-    try:
-        options = dict(map(localizer_option, a.option))
-    except argparse.ArgumentTypeError as e:
-        p.error(str(e))
+    options = localizer_options(a.option)
     opts = [f"--option={o}" for o in a.option]
     print(f"{a.map} on {a.data}'s test split, options {options or 'default'}")
     print(

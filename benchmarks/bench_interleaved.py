@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from splatloc_eval.evaluate import localizer_option
+from splatloc_eval.evaluate import add_option_argument, localizer_options
 from splatloc_eval.metrics import is_right
 from splatloc_rt.geometry import invert_pose
 from splatloc_rt.localizer import Localizer, LocalizerOptions
@@ -28,13 +28,11 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("data", help="dataset folder; its test split is localized")
     p.add_argument("maps", nargs="+", help=".slmap files")
-    p.add_argument(
-        "--option", type=localizer_option, action="append", default=[],
-        metavar="NAME=VALUE", help="a LocalizerOptions field (repeatable)",
-    )  # fmt: skip
+    add_option_argument(p, "a LocalizerOptions field (repeatable)")
     a = p.parse_args()
     seq = open_dataset(a.data, "auto")["test"]
-    opts = LocalizerOptions(**dict(a.option))
+    options = localizer_options(a.option)
+    opts = LocalizerOptions(**options)
     locs = [Localizer.from_file(m, opts) for m in a.maps]
     for loc in locs:  # warm-up
         for i in range(min(3, len(seq))):
@@ -48,7 +46,7 @@ def main() -> None:
             ms = res.timings_ms
             out.append((ok, res.success and not ok, ms["total"], ms.get("extract", 0),
                         ms.get("match", 0)))  # fmt: skip
-    print(f"{len(seq)} frames of {a.data}, options {dict(a.option) or 'default'}")
+    print(f"{len(seq)} frames of {a.data}, options {options or 'default'}")
     print("| map | right | wrong | ms p50 / p90 / p99 | extract p50 | match p50 |")
     print("|---|---|---|---|---|---|")
     for m, out in zip(a.maps, rows, strict=True):

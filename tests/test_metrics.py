@@ -59,11 +59,26 @@ def test_eval_option_parses_localizer_fields_by_their_type():
     assert localizer_option("query_warps=") == ("query_warps", ())
     for bad, msg in (
         ("bogus=1", "NAME one of"),
-        ("min_inliers=x", "takes a int"),
+        ("min_inliers=x", "takes a value of type int"),
         ("query_warps=90", "ANGLE:SCALE"),
     ):
         with pytest.raises(argparse.ArgumentTypeError, match=msg):
             localizer_option(bad)
+
+
+def test_option_flag_checks_as_it_parses_and_keeps_the_text(capsys):
+    import argparse
+
+    from splatloc_eval.evaluate import add_option_argument, localizer_options
+
+    p = argparse.ArgumentParser(prog="cmd")
+    add_option_argument(p, "a field")
+    texts = p.parse_args(["--option", "mutual=true", "--option=query_warps="]).option
+    assert texts == ["mutual=true", "query_warps="]  # as typed: handed to children
+    assert localizer_options(texts) == {"mutual": True, "query_warps": ()}
+    with pytest.raises(SystemExit):
+        p.parse_args(["--option", "min_inliers=x"])
+    assert "argument --option: --option min_inliers takes" in capsys.readouterr().err
 
 
 def test_is_right_is_the_5cm_5deg_rule_on_accepted_poses():

@@ -49,7 +49,7 @@ from splatloc_rt.memory import peak_resident_bytes, resident_bytes
 from splatloc_train.data import open_dataset
 from splatloc_train.workspace import write_json
 
-from .evaluate import localizer_option
+from .evaluate import add_option_argument, localizer_options
 from .metrics import summarize, within
 
 STAGES = (*LOCALIZER_STAGES, "after_extract", "total")
@@ -206,7 +206,7 @@ def run(
     of the split in order through ``localize_for_video`` at 30 fps (``frames`` is
     ignored; SIFT, which has no video mode, localizes each frame; ``main`` refuses
     it with ``against``, whose child serves ``localize`` only)."""
-    options = dict(localizer_option(o) for o in option_args)
+    options = localizer_options(option_args)
     seq = open_dataset(data)[split]
     idx = (
         np.arange(len(seq))
@@ -634,12 +634,9 @@ def main(argv: list[str] | None = None) -> int:
         "runtime localizes the same frames side by side, in a child process, with "
         "the same --option settings",
     )
-    p.add_argument(
-        "--option",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="a LocalizerOptions field for every localizer of the run, as in "
+    add_option_argument(
+        p,
+        "a LocalizerOptions field for every localizer of the run, as in "
         "splatloc-eval (e.g. latency_budget_ms=100; repeatable)",
     )
     p.add_argument(
@@ -664,10 +661,10 @@ def main(argv: list[str] | None = None) -> int:
     add_common_arguments(p)
     a = p.parse_args(argv)
     setup_logging(a)
+    options = localizer_options(a.option)
     try:
-        options = dict(localizer_option(o) for o in a.option)
         LocalizerOptions(**options)
-    except (argparse.ArgumentTypeError, ValueError) as e:
+    except ValueError as e:
         return fail("splatloc-bench", str(e))
     if a.serve:
         return serve(a.map, a.data, a.split, a.threads, options)

@@ -241,8 +241,32 @@ def localizer_option(text: str) -> tuple[str, object]:
         return name, kind(value)
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"--option {name} takes a {kind.__name__}, got {value!r}"
+            f"--option {name} takes a value of type {kind.__name__}, got {value!r}"
         ) from None
+
+
+def _checked_option(text: str) -> str:
+    localizer_option(text)  # argparse reports its ArgumentTypeError
+    return text
+
+
+def add_option_argument(p: argparse.ArgumentParser, help: str) -> None:
+    """The repeatable ``--option NAME=VALUE`` flag of every command that builds a
+    localizer: checked as it is parsed, kept as text (commands hand it on to
+    child processes); :func:`localizer_options` turns the list into fields."""
+    p.add_argument(
+        "--option",
+        type=_checked_option,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help=help,
+    )
+
+
+def localizer_options(texts) -> dict[str, object]:
+    """``LocalizerOptions`` keyword arguments from ``--option`` texts."""
+    return dict(map(localizer_option, texts))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -268,13 +292,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--threads", type=int, default=2, help="onnxruntime intra-op threads"
     )
-    p.add_argument(
-        "--option",
-        type=localizer_option,
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="a LocalizerOptions field, e.g. --option pnp_backend=usac_magsac "
+    add_option_argument(
+        p,
+        "a LocalizerOptions field, e.g. --option pnp_backend=usac_magsac "
         "--option retrieval_top_k=3 --option query_warps=90:1,0:0.5 (pairs "
         "ANGLE:SCALE, empty for none; repeatable)",
     )
@@ -331,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
         seq = open_dataset(a.data, a.format)[a.split]
         reject_seqs = [(d, open_dataset(d, a.format)["test"]) for d in a.must_reject]
         opts = LocalizerOptions(
-            threads=a.threads, descriptors=a.descriptors, **dict(a.option)
+            threads=a.threads, descriptors=a.descriptors, **localizer_options(a.option)
         )
         loc = Localizer.from_file(a.map, opts)
     except (ValueError, KeyError, FileNotFoundError) as e:
