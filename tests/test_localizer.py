@@ -128,7 +128,7 @@ def test_quick_first_match_and_the_full_one_after_a_weak_quick_pose(
 def test_guided_pose_wins_on_distinct_landmarks_not_repeated_ones(loc, e2e_scene):
     # nearest-neighbour matching lets several keypoints take one landmark; a first
     # pose whose inliers repeat landmarks must not outvote larger guided support
-    from splatloc_rt.localizer import _Timer
+    from splatloc_rt.localizer import _Timer, _Try
     from splatloc_rt.pnp import estimate_pose
 
     f = e2e_scene.train[10]
@@ -140,7 +140,8 @@ def test_guided_pose_wins_on_distinct_landmarks_not_repeated_ones(loc, e2e_scene
     qi, li = loc._match(desc, lm_desc, views)
     qi, li = qi[::4], li[::4]  # a first round with a quarter of the matches
     first = estimate_pose(kp[qi], loc._xyz[ids[li]], cam, loc._pnp)
-    guided, _, _ = loc._guided(first, qi, li, kp, desc, lm_desc, views, ids, cam)
+    t = _Try(kp, desc, cam, ids, lm_desc, views, _Timer(), (), None, None, (0.0, 1.0))
+    guided, _, _ = loc._guided(t, first, qi, li)
     assert guided.num_inliers > 2 * first.num_inliers  # re-matching recovers them
     # each first-round inlier seen 4 times: more inliers, the same landmarks
     inl = first.inlier_mask
@@ -154,7 +155,7 @@ def test_guided_pose_wins_on_distinct_landmarks_not_repeated_ones(loc, e2e_scene
         num_inliers=4 * first.num_inliers,
     )  # fmt: skip
     assert repeated.num_inliers > guided.num_inliers
-    again, gq, _ = loc._guided(repeated, qi2, li2, kp2, desc2, lm_desc, views, ids, cam)
+    again, gq, _ = loc._guided(replace(t, kp=kp2, desc=desc2), repeated, qi2, li2)
     assert again is not repeated
     assert again.num_inliers == pytest.approx(guided.num_inliers, rel=0.05)
     assert len(np.unique(gq)) == len(gq)  # one match per keypoint

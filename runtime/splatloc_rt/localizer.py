@@ -516,6 +516,27 @@ class _Timer:
         return {**self.ms, "total": 1e3 * (time.perf_counter() - self._t0)}
 
 
+@dataclass(frozen=True)
+class _Try:
+    """One try of a frame, as every stage after the first match reads it: the
+    query's keypoints (original image pixels) and unit descriptors, the candidate
+    landmarks with their descriptors and view layers (``views``; [] in the quick
+    match, which uses the fused descriptors alone), the frame's ``timer``, and how
+    the try was asked for (retrieved keyframes, prior, gravity, warp)."""
+
+    kp: np.ndarray
+    desc: np.ndarray
+    cam: Camera
+    ids: np.ndarray
+    lm_desc: np.ndarray
+    views: list[np.ndarray]
+    timer: _Timer
+    retrieved: tuple[int, ...]
+    prior: np.ndarray | None
+    gravity: np.ndarray | None
+    warp: tuple[float, float]
+
+
 class Localizer:
     """Localize camera frames against one ``.slmap``. Create with :meth:`from_file`
     or :meth:`from_bytes`; use as a context manager or call :meth:`close`.
@@ -1030,36 +1051,32 @@ class Localizer:
         facts["num_candidates"] = len(ids)
         with timer.stage("decode"):
             lm_desc = self._descriptors(ids)
+        warp = (float(angle_deg), float(scale))
+        t = _Try(
+            kp, desc, cam, ids, lm_desc, [], timer, retrieved, prior, gravity, warp
+        )
         views = None  # the view layers, decoded when first needed
-        query = (retrieved, prior, gravity, (angle_deg, scale))
         if quick and 0 < o.quick_keypoints < len(kp):
             with timer.stage("match"):
                 qi, li = self._match(desc[: o.quick_keypoints], lm_desc, [])
-            first = self._first_pose(kp, ids, cam, qi, li, timer, lean=True)
+            first = self._first_pose(t, qi, li, lean=True)
             if first.num_inliers >= QUICK_SUPPORT * o.min_inliers:
                 views = self._views(ids, timer)
-                res = self._solve(
-                    kp, desc, lm_desc, views, ids, cam, qi, li, timer, facts, query,
-                    first,
-                )  # fmt: skip
+                res = self._solve(replace(t, views=views), qi, li, facts, first)
                 if res.success:
                     return replace(res, quick=True)
-        views = self._views(ids, timer) if views is None else views
+        t = replace(t, views=self._views(ids, timer) if views is None else views)
         with timer.stage("match"):
-            qi, li = self._match(desc, lm_desc, views)
-        return self._solve(
-            kp, desc, lm_desc, views, ids, cam, qi, li, timer, facts, query
-        )  # fmt: skip
+            qi, li = self._match(desc, lm_desc, t.views)
+        return self._solve(t, qi, li, facts)
 
     def _solve(
-        self, kp, desc, lm_desc, views, ids, cam, qi, li, timer, facts, query,
-        first=None,
-    ) -> LocalizeResult:  # fmt: skip
+        self, t: _Try, qi: np.ndarray, li: np.ndarray, facts: dict, first=None
+    ) -> LocalizeResult:
         """The try's pose from first-round matches (query indices ``qi``,
         candidate indices ``li``, best first): PnP (unless ``first``, the quick
         branch's, is given), guided re-matching over every keypoint and layer, the
-        acceptance rules. ``query``: (retrieved keyframes, prior, gravity, warp)."""
-        retrieved, prior, gravity, warp = query
+        acceptance rules."""
         facts = {**facts, "num_matches": len(qi)}
         if len(qi) < self.options.min_inliers:
             return _failed(
@@ -1068,20 +1085,19 @@ class Localizer:
                 facts,
             )
         if first is None:
-            first = self._first_pose(kp, ids, cam, qi, li, timer)
-        pnp, pq, pl = self._pose(
-            first, kp, desc, lm_desc, views, ids, cam, qi, li, timer
-        )
+            first = self._first_pose(t, qi, li)
+        pnp, pq, pl = self._pose(t, first, qi, li)
         facts["num_matches"] = len(pq)
-        with timer.stage("accept"):
+        kp, ids = t.kp, t.ids
+        with t.timer.stage("accept"):
             verdict = assess(
-                pnp, kp[pq], ids[pl], self._xyz, cam, self._accept, self._pnp,
+                pnp, kp[pq], ids[pl], self._xyz, t.cam, self._accept, self._pnp,
                 keyframes=self._kf_index,
-                retrieved=retrieved if prior is None else None,
-                first_points2d=kp[qi], first_landmark_ids=ids[li], gravity=gravity,
+                retrieved=t.retrieved if t.prior is None else None,
+                first_points2d=kp[qi], first_landmark_ids=ids[li], gravity=t.gravity,
             )  # fmt: skip
         rows = np.c_[kp[pq], ids[pl], pnp.inlier_mask].astype(np.float32)
-        return _judged(pnp, verdict, rows, facts, (float(warp[0]), float(warp[1])))
+        return _judged(pnp, verdict, rows, facts, t.warp)
 
     def _extract(
         self,
@@ -1126,26 +1142,24 @@ class Localizer:
         order = np.argsort(-quality, kind="stable")
         return m.query[order], m.landmark[order]
 
-    def _first_pose(self, kp, ids, cam, qi, li, timer, lean=False) -> PnPResult:
+    def _first_pose(self, t: _Try, qi, li, lean: bool = False) -> PnPResult:
         """RANSAC PnP on first-round matches, lean (no USAC local optimisation)
         under the latency budget or when ``lean``: the quick match's pose is only
         the seed of guided re-matching, whose refinement on every keypoint decides
         (room test split beside LO: PnP 13.6 -> 4.9 ms median; on five splits no
         verdict changed, poses within 0.4 cm: README, "Decisions")."""
         opt = self._lean_pnp if lean else self._pose_pnp
-        with timer.stage("pnp"):
-            return estimate_pose(kp[qi], self._xyz[ids[li]], cam, opt)
+        with t.timer.stage("pnp"):
+            return estimate_pose(t.kp[qi], self._xyz[t.ids[li]], t.cam, opt)
 
-    def _pose(self, pnp, kp, desc, lm_desc, views, ids, cam, qi, li, timer):
+    def _pose(self, t: _Try, pnp: PnPResult, qi, li):
         """(pose, query indices, candidate indices) from the first pose ``pnp``:
         with ``min_inliers`` inliers, guided re-matching (``guided_radius_px``) and
         the better of the two poses with its matches."""
         o = self.options
         if o.guided_radius_px > 0 and pnp.success and pnp.num_inliers >= o.min_inliers:
-            with timer.stage("guided"):
-                pnp, qi, li = self._guided(
-                    pnp, qi, li, kp, desc, lm_desc, views, ids, cam
-                )
+            with t.timer.stage("guided"):
+                pnp, qi, li = self._guided(t, pnp, qi, li)
         return pnp, qi, li
 
     def _candidates(
@@ -1180,7 +1194,7 @@ class Localizer:
             ids = limit(ids, prio, n_cand) if len(ids) else ids
         return retrieved, ids
 
-    def _guided(self, pnp, qi, li, kp, desc, lm_desc, views, ids, cam):
+    def _guided(self, t: _Try, pnp: PnPResult, qi, li):
         """Re-match with the first pose's projections, refine that pose on the new
         matches (Levenberg-Marquardt, :func:`.pnp.refine_pose`); keep the result
         whose inliers hold more distinct landmarks. A wrong first pose finds few
@@ -1196,16 +1210,16 @@ class Localizer:
         first round's: the most similar of a landmark's descriptors (``views``)."""
         o = self.options
         T = pnp.cam_from_world
-        pc = self._xyz[ids].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
-        uv, _ = cam.project(pc)
+        pc = self._xyz[t.ids].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+        uv, _ = t.cam.project(pc)
         gq, gl, gsim = match_guided(
-            desc,
-            kp,
-            lm_desc,
+            t.desc,
+            t.kp,
+            t.lm_desc,
             uv,
             radius_px=o.guided_radius_px,
             min_similarity=o.min_similarity,
-            views=views,
+            views=t.views,
         )
         order = np.argsort(-gsim, kind="stable")
         gq, gl = gq[order], gl[order]
@@ -1213,7 +1227,7 @@ class Localizer:
         if len(gq) < max(4, support):
             return pnp, qi, li
         second = refine_pose(
-            T, kp[gq], self._xyz[ids[gl]], cam, self._pnp.threshold_px,
+            T, t.kp[gq], self._xyz[t.ids[gl]], t.cam, self._pnp.threshold_px,
             polish_px=o.guided_polish_px,
         )  # fmt: skip
         # guided matches are one-to-one: their inliers are distinct landmarks
