@@ -135,7 +135,7 @@ def test_guided_pose_wins_on_distinct_landmarks_not_repeated_ones(loc, e2e_scene
     img, cam = loc._prepare(f.rgb, f.camera)
     o = loc.options
     kp, desc = loc._extract(img, 0.0, 1.0, o.max_keypoints, _Timer())
-    _, ids = loc._candidates(desc, cam, None, o.max_candidates, _Timer())
+    _, ids = loc._candidates(desc, cam, None, o.retrieval_top_k, _Timer())
     lm_desc, views = loc._descriptors(ids), loc._descriptors.views(ids)
     qi, li = loc._match(desc, lm_desc, views)
     qi, li = qi[::4], li[::4]  # a first round with a quarter of the matches
@@ -223,10 +223,10 @@ def test_decoder_maps_match_with_the_decoded_descriptors(e2e_map, e2e_scene):
     with Localizer.from_file(e2e_map, opts) as dec:
         res = dec.localize(f.rgb, f.camera)
         img, cam = dec._prepare(f.rgb, f.camera)
-        n_kp, n_cand = dec.options.max_keypoints, dec.options.max_candidates
+        n_kp, top_k = dec.options.max_keypoints, dec.options.retrieval_top_k
         feats = dec._extractor(img)
         kp, desc = feats.keypoints[:n_kp], feats.descriptors[:n_kp]
-        _, ids = dec._candidates(desc, cam, None, n_cand, _Timer())
+        _, ids = dec._candidates(desc, cam, None, top_k, _Timer())
         decoded = run_decoder(bytes(dec._map.decoder.model), dec._xyz[ids])
         views = dec._descriptors.views(ids)  # the map's close-ups, baked either way
         assert dec.memory_report()["map.decoder"] > 0

@@ -13,8 +13,8 @@ from splatloc_rt.localizer import Localizer, LocalizeResult, LocalizerOptions
 from splatloc_rt.warp import BORDER_PX, extract_warped, warp_matrix
 
 ALL_REJECTED = (
-    "(also rejected after turn 90 deg, turn -90 deg, turn 45 deg, turn -45 deg, "
-    "zoom x0.5)"
+    "(also rejected after retrieval of 20, turn 90 deg, turn -90 deg, turn 45 deg, "
+    "turn -45 deg, zoom x0.5)"
 )
 
 
@@ -127,7 +127,7 @@ def test_failed_retries_are_reported_and_blank_frames_not_retried(e2e_map, e2e_s
     with Localizer.from_file(e2e_map, opts) as loc:
         res = loc.localize(noise, cam)
     assert not res.success and "also rejected" not in res.reason
-    assert "latency budget 0.001 ms: no room for a warp" in res.reason
+    assert "latency budget 0.001 ms: no room for a retry" in res.reason
     # a warp starts only if one more attempt fits (a budget no real frame nears,
     # so that the test does not depend on this machine's speed): with attempts
     # of twice the budget none does
@@ -135,7 +135,7 @@ def test_failed_retries_are_reported_and_blank_frames_not_retried(e2e_map, e2e_s
     with Localizer.from_file(e2e_map, opts) as loc:
         loc._attempt_ms.extend([2e6] * 8)
         res = loc.localize(noise, cam)
-        assert "also rejected" not in res.reason and "no room for a warp" in res.reason
+        assert "also rejected" not in res.reason and "no room for a retry" in res.reason
         # attempts of 1 ms leave room for every warp
         loc._attempt_ms.extend([1.0] * 8)
         res = loc.localize(noise, cam)
@@ -164,8 +164,10 @@ def test_turn_with_most_support_wins_unless_a_rival_pose_is_close(
     e2e_map, e2e_scene, monkeypatch, tries, want
 ):
 
-    def attempt(image, cam, prior, gravity, timer, angle=0.0, scale=1.0, quick=False):
-        if angle in tries:
+    def attempt(
+        image, cam, prior, gravity, timer, angle=0.0, scale=1.0, quick=False, top_k=None
+    ):
+        if top_k is None and angle in tries:
             n, x = tries[angle]
             return LocalizeResult(
                 True, _pose(x), num_inliers=n, query_warp=(angle, scale)
@@ -181,6 +183,56 @@ def test_turn_with_most_support_wins_unless_a_rival_pose_is_close(
         assert res.reason.startswith("ambiguous") or res.reason.startswith("9 inliers")
     else:
         assert res.success and res.query_warp == (want, 1.0)
+
+
+def test_the_wide_try_reuses_the_keypoints_and_finds_the_place_retrieval_missed(
+    e2e_map, e2e_scene, monkeypatch
+):
+    """A retrieval that misses the place (patched: one keyframe sees nothing)
+    leaves the first attempt nothing to match; the wide try retrieves every
+    keyframe on the same keypoints, without a second extraction."""
+    import splatloc_rt.localizer as localizer
+    from splatloc_rt.extract import Extractor
+
+    real_visible, real_call = localizer.visible_from_keyframes, Extractor.__call__
+
+    def blind_alone(offsets, indices, retrieved):
+        ids, seen_by = real_visible(offsets, indices, retrieved)
+        return (ids[:0], seen_by[:0]) if len(retrieved) == 1 else (ids, seen_by)
+
+    runs = []
+
+    def counted(self, image):
+        runs.append(1)
+        return real_call(self, image)
+
+    monkeypatch.setattr(localizer, "visible_from_keyframes", blind_alone)
+    monkeypatch.setattr(Extractor, "__call__", counted)
+    f = e2e_scene.train[10]
+    narrow = {"retrieval_top_k": 1, "query_warps": (), "quick_keypoints": 0}
+    results = {}
+    for wide in (0, 1, 10_000):  # off; not above retrieval_top_k: off; every one
+        with Localizer.from_file(
+            e2e_map, LocalizerOptions(wide_top_k=wide, **narrow)
+        ) as loc:
+            runs.clear()
+            results[wide] = loc.localize(f.rgb, f.camera)
+            n_kf = loc._map.keyframes.count
+        assert len(runs) == 1  # one extraction in every case
+    for off in (0, 1):
+        assert results[off].reason == (
+            "no landmarks visible from the retrieved keyframes or the prior"
+        )
+    res = results[10_000]
+    assert res.success, res.reason
+    assert len(res.retrieved) == n_kf and res.query_warp == (0.0, 1.0)
+    assert pose_error(res.cam_from_world, invert_pose(f.T_wc))[0] < 0.01
+
+
+@pytest.mark.parametrize("bad", [-1, 2.5])
+def test_a_bad_wide_top_k_is_explained(bad):
+    with pytest.raises(ValueError, match="wide_top_k must be an int >= 0"):
+        LocalizerOptions(wide_top_k=bad)
 
 
 @pytest.mark.parametrize("ratio, agrees", [(0.4, True), (0.6, True), (0.8, False)])

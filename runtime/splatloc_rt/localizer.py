@@ -65,6 +65,9 @@ pose with this many times ``min_inliers`` inliers: guided re-matching locks onto
 near miss found by fewer (room viewpoint split, frame 60: 50 quick inliers 7 cm off
 became 194 guided, confidence 0.98; in full 160 inliers, 0.2 cm)."""
 
+WIDE_TOP_K: int = 20
+"""Default ``LocalizerOptions.wide_top_k``: keyframes the wide try retrieves."""
+
 QUICK_KEYPOINTS: dict[str, int] = {"xfeat": 0}
 """Default ``LocalizerOptions.quick_keypoints`` per extractor network (the map's
 ``model_name``); 768 for the others. ALIKED maps, quick against full (``splatloc-eval
@@ -94,6 +97,15 @@ class LocalizerOptions:
     """Query keypoints to match, best first (<= the extractor graph's top-K)."""
     retrieval_top_k: int | None = None
     """Keyframes retrieved per query."""
+    wide_top_k: int = WIDE_TOP_K
+    """Keyframes retrieved by one more try of a frame the first attempt rejects,
+    on its keypoints (no new extraction), before the warps; 0 (or a value not
+    above ``retrieval_top_k``) disables it. Global descriptors rank the right
+    place low for views far from the mapping path: on a held-out apartment
+    (seed 4) 6 keyframes left 5 of 6 feasible misses with 7-9 inliers, 20 gave
+    them 111-323 (README, "Decisions"). Its candidates are still capped by
+    ``max_candidates``; retrieval agreement (:mod:`.accept`) reads only the
+    first ``retrieval_top_k`` of them, as for the first attempt."""
     max_candidates: int | None = None
     """Candidate landmarks matched per query."""
     mutual: bool = MUTUAL
@@ -237,6 +249,11 @@ class LocalizerOptions:
             v = getattr(self, name)
             if v is not None and (int(v) != v or v < 1):
                 raise ValueError(f"LocalizerOptions.{name} must be >= 1 or None")
+        if int(self.wide_top_k) != self.wide_top_k or self.wide_top_k < 0:
+            raise ValueError(
+                "LocalizerOptions.wide_top_k must be an int >= 0 (0 disables the "
+                f"wide try), got {self.wide_top_k!r}"
+            )
         q = self.quick_keypoints
         if q is not None and (int(q) != q or q < 0):
             raise ValueError(
@@ -625,6 +642,7 @@ class Localizer:
         # fp32 once, not per query (rank converts fp16 storage each call)
         self._global = np.asarray(map_file.keyframes.global_descriptors, np.float32)
         self._attempt_ms: deque[float] = deque(maxlen=_ATTEMPT_WINDOW)
+        self._features: dict[tuple[float, float], Features] = {}  # this frame's
         self._extract_ms: deque[float] = deque(maxlen=_ATTEMPT_WINDOW)
         self._warned_unreachable = False
         self._warned_down = False
@@ -926,10 +944,14 @@ class Localizer:
         """Localize a prepared frame (:meth:`_prepare`, :meth:`_gravity`)."""
         timer = _Timer()
         turn = upright_turn_deg(gravity)
-        res = self._attempt(image, cam, prior, gravity, timer, turn, quick=True)
-        self._attempt_ms.append(timer.total()["total"])
-        if not res.success and prior is None and not _flat(image):
-            res = self._warped(image, cam, gravity, turn, timer, res)
+        self._features.clear()
+        try:
+            res = self._attempt(image, cam, prior, gravity, timer, turn, quick=True)
+            self._attempt_ms.append(timer.total()["total"])
+            if not res.success and prior is None and not _flat(image):
+                res = self._warped(image, cam, gravity, turn, timer, res)
+        finally:
+            self._features.clear()  # this frame's; nothing kept between frames
         return self._finish(replace(res, timings_ms=timer.total()))
 
     def _warped(
@@ -947,36 +969,44 @@ class Localizer:
         with ``ambiguity_ratio`` (0.5) of its support: repeated textures seen
         turned make such twins (room viewpoint split: a -90deg turn gave 213
         inliers 36 cm off, -45deg 352 on the right pose); that frame is rejected."""
-        budget = self.options.latency_budget_ms
+        o = self.options
+        budget = o.latency_budget_ms
         one_more = float(np.median(self._attempt_ms))
+        tries: list[tuple[str, float, float, int | None]] = [
+            (_warp_name((a, sc)), _wrapped(turn + a), sc, None)
+            for a, sc in o.query_warps
+        ]
+        if o.wide_top_k > o.retrieval_top_k:  # first: it extracts nothing
+            tries.insert(0, (f"retrieval of {o.wide_top_k}", turn, 1.0, o.wide_top_k))
         tried: list[str] = []
-        accepted: list[LocalizeResult] = []
+        accepted: list[tuple[str, LocalizeResult]] = []
         stopped = ""
-        for angle, scale in self.options.query_warps:
+        for name, angle, scale, top_k in tries:
             if budget is not None and timer.total()["total"] + one_more > budget:
                 stopped = (
                     f"; latency budget {budget:g} ms: no room for "
-                    f"{'more warps' if tried else 'a warp'} (~{one_more:.0f} ms each)"
+                    f"{'more retries' if tried else 'a retry'} (~{one_more:.0f} ms each)"
                 )
                 break
-            tried.append(_warp_name((angle, scale)))
-            angle = _wrapped(turn + angle)
-            res = self._attempt(image, cam, None, gravity, timer, angle, scale)
+            tried.append(name)
+            res = self._attempt(
+                image, cam, None, gravity, timer, angle, scale, top_k=top_k
+            )
             if res.success and scale < 1 and not self._zoom_agrees(res, scale):
                 continue
             if res.success:
-                accepted.append(res)
+                accepted.append((name, res))
         if not accepted:  # report the first attempt, say what else ran
             if not (tried or stopped):
                 return first
             also = f"also rejected after {', '.join(tried)}" if tried else ""
             note = f"{also}{stopped}".lstrip("; ")
             return replace(first, reason=f"{first.reason} ({note})")
-        accepted.sort(key=lambda r: -r.num_inliers)
-        best = accepted[0]
-        for other in accepted[1:]:
+        accepted.sort(key=lambda t: -t[1].num_inliers)
+        best_name, best = accepted[0]
+        for name, other in accepted[1:]:
             dt, dr = pose_error(other.cam_from_world, best.cam_from_world)
-            support = self.options.ambiguity_ratio * best.num_inliers
+            support = o.ambiguity_ratio * best.num_inliers
             if other.num_inliers >= support and (
                 dt > _RIVAL_DISTANCE_M or dr > _RIVAL_ANGLE_DEG
             ):
@@ -984,8 +1014,7 @@ class Localizer:
                     first,
                     ambiguous=True,
                     reason=(
-                        f"ambiguous: {_warp_name(best.query_warp)} and "
-                        f"{_warp_name(other.query_warp)} give poses "
+                        f"ambiguous: {best_name} and {name} give poses "
                         f"{100 * dt:.0f} cm / {dr:.0f} deg apart with "
                         f"{best.num_inliers} and {other.num_inliers} inliers"
                     ),
@@ -1029,12 +1058,14 @@ class Localizer:
         angle_deg: float = 0.0,
         scale: float = 1.0,
         quick: bool = False,
+        top_k: int | None = None,
     ) -> LocalizeResult:
         """One try on the query warped by (``angle_deg``, ``scale``) (:mod:`.warp`;
         (0, 1): as given); stage timings add up in ``timer`` over the tries. Each
         stage that leaves too little for the next ends the try with its reason.
         ``quick``: first with ``LocalizerOptions.quick_keypoints`` (the first
-        attempt of a frame)."""
+        attempt of a frame); ``top_k``: keyframes retrieved instead of
+        ``retrieval_top_k`` (the wide try)."""
         o = self.options
         kp, desc = self._extract(image, angle_deg, scale, o.max_keypoints, timer)
         facts = {"num_keypoints": len(kp), "degraded": self._lean}
@@ -1042,7 +1073,9 @@ class Localizer:
             return _failed(
                 "too few keypoints: the image is textureless or blank", facts
             )
-        retrieved, ids = self._candidates(desc, cam, prior, o.max_candidates, timer)
+        retrieved, ids = self._candidates(
+            desc, cam, prior, top_k or o.retrieval_top_k, timer
+        )
         facts.update(retrieved=retrieved, used_prior=prior is not None)
         if len(ids) < 4:
             return _failed(
@@ -1052,9 +1085,9 @@ class Localizer:
         with timer.stage("decode"):
             lm_desc = self._descriptors(ids)
         warp = (float(angle_deg), float(scale))
-        t = _Try(
-            kp, desc, cam, ids, lm_desc, [], timer, retrieved, prior, gravity, warp
-        )
+        # the first retrieval_top_k of a wide retrieval are the first attempt's
+        agree = retrieved[: o.retrieval_top_k]
+        t = _Try(kp, desc, cam, ids, lm_desc, [], timer, agree, prior, gravity, warp)
         views = None  # the view layers, decoded when first needed
         if quick and 0 < o.quick_keypoints < len(kp):
             with timer.stage("match"):
@@ -1107,13 +1140,17 @@ class Localizer:
         n_kp: int,
         timer: _Timer,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(keypoints, descriptors) of the warped query, the best ``n_kp``."""
-        with timer.stage("extract"):
-            feats: Features = (
-                extract_warped(self._extractor, image, angle_deg, scale)
-                if (angle_deg, scale) != (0.0, 1.0)
-                else self._extractor(image)
-            )
+        """(keypoints, descriptors) of the warped query, the best ``n_kp``; each
+        warp extracted once per frame (the wide try reuses the first attempt's)."""
+        feats = self._features.get((angle_deg, scale))
+        if feats is None:
+            with timer.stage("extract"):
+                feats = (
+                    extract_warped(self._extractor, image, angle_deg, scale)
+                    if (angle_deg, scale) != (0.0, 1.0)
+                    else self._extractor(image)
+                )
+            self._features[(angle_deg, scale)] = feats
         return feats.keypoints[:n_kp], feats.descriptors[:n_kp]
 
     def _views(self, ids: np.ndarray, timer: _Timer) -> list[np.ndarray]:
@@ -1167,16 +1204,18 @@ class Localizer:
         desc: np.ndarray,
         cam: Camera,
         prior: np.ndarray | None,
-        n_cand: int,
+        top_k: int,
         timer: _Timer,
     ) -> tuple[tuple[int, ...], np.ndarray]:
-        """(retrieved keyframes, candidate landmark ids): the landmarks the retrieved
-        keyframes see, or those in the prior pose's frustum, at most ``n_cand``."""
+        """(retrieved keyframes, candidate landmark ids): the landmarks the ``top_k``
+        retrieved keyframes see, or those in the prior pose's frustum, at most
+        ``max_candidates``."""
+        n_cand = self.options.max_candidates
         retrieved: tuple[int, ...] = ()
         with timer.stage("retrieve"):
             if prior is None:
                 g = vlad(desc, self._codebook)
-                top, _ = rank(g, self._global, self.options.retrieval_top_k)
+                top, _ = rank(g, self._global, top_k)
                 retrieved = tuple(int(i) for i in top)
         with timer.stage("cull"):
             if prior is None:
