@@ -963,9 +963,10 @@ class Localizer:
         timer: _Timer,
         first: LocalizeResult,
     ) -> LocalizeResult:
-        """Every warp of ``query_warps``, turned on from ``turn`` (the upright turn,
+        """The wide try (``wide_top_k``, on the first attempt's keypoints), then
+        every warp of ``query_warps``, turned on from ``turn`` (the upright turn,
         :func:`upright_turn_deg`), within the latency budget; the accepted
-        pose with most inliers wins, unless another warp accepted a pose elsewhere
+        pose with most inliers wins, unless another try accepted a pose elsewhere
         with ``ambiguity_ratio`` (0.5) of its support: repeated textures seen
         turned make such twins (room viewpoint split: a -90deg turn gave 213
         inliers 36 cm off, -45deg 352 on the right pose); that frame is rejected."""
@@ -983,9 +984,10 @@ class Localizer:
         stopped = ""
         for name, angle, scale, top_k in tries:
             if budget is not None and timer.total()["total"] + one_more > budget:
+                more = "more retries" if tried else "a retry"
                 stopped = (
-                    f"; latency budget {budget:g} ms: no room for "
-                    f"{'more retries' if tried else 'a retry'} (~{one_more:.0f} ms each)"
+                    f"; latency budget {budget:g} ms: no room for {more} "
+                    f"(~{one_more:.0f} ms each)"
                 )
                 break
             tried.append(name)
