@@ -18,6 +18,19 @@ THRESHOLDS: tuple[tuple[float, float], ...] = (
 """(metres, degrees) recall thresholds: 1cm/1deg, 2cm/2deg, 5cm/5deg, 10cm/5deg."""
 
 
+VIEW_BIN_THRESHOLD: tuple[float, float] = (0.05, 5.0)
+"""Recall threshold of the viewpoint bins (5cm/5deg) and of a wrong pose."""
+
+
+def within(t_err_m, r_err_deg, threshold: tuple[float, float] | None = None):
+    """Errors (scalars or arrays; inf for a failure) within ``threshold`` (metres,
+    degrees; inclusive), by default :data:`VIEW_BIN_THRESHOLD`: the one rule behind
+    every recall and every right / wrong count (an accepted pose outside it is a
+    wrong one)."""
+    tm, rd = VIEW_BIN_THRESHOLD if threshold is None else threshold
+    return (np.asarray(t_err_m) <= tm) & (np.asarray(r_err_deg) <= rd)
+
+
 def threshold_name(t_m: float, r_deg: float) -> str:
     return f"{round(t_m * 100):d}cm_{r_deg:g}deg"
 
@@ -41,8 +54,8 @@ def summarize(t_err_m: np.ndarray, r_err_deg: np.ndarray) -> dict[str, float]:
         raise ValueError("no queries to summarize")
     out["median_t_cm"] = float(np.median(t)) * 100.0
     out["median_r_deg"] = float(np.median(r))
-    for tm, rd in THRESHOLDS:
-        out[f"recall_{threshold_name(tm, rd)}"] = float(np.mean((t <= tm) & (r <= rd)))
+    for th in THRESHOLDS:
+        out[f"recall_{threshold_name(*th)}"] = float(np.mean(within(t, r, th)))
     out["localized"] = float(np.mean(np.isfinite(t) & np.isfinite(r)))
     return out
 
@@ -58,18 +71,6 @@ def format_summary(s: dict[str, float]) -> str:
         f"recall {', '.join(parts)}; "
         f"localized {100 * s['localized']:.1f}% of {int(s['queries'])}"
     )
-
-
-VIEW_BIN_THRESHOLD: tuple[float, float] = (0.05, 5.0)
-"""Recall threshold of the viewpoint bins (5cm/5deg) and of a wrong pose."""
-
-
-def within(t_err_m, r_err_deg):
-    """Errors (scalars or arrays; inf for a failure) within
-    :data:`VIEW_BIN_THRESHOLD`: the one definition of a right pose that every
-    right / wrong count uses (an accepted pose outside it is a wrong one)."""
-    tm, rd = VIEW_BIN_THRESHOLD
-    return (np.asarray(t_err_m) <= tm) & (np.asarray(r_err_deg) <= rd)
 
 
 def is_right(result, true_cam_from_world: np.ndarray) -> bool:

@@ -539,7 +539,8 @@ class _Try:
     query's keypoints (original image pixels) and unit descriptors, the candidate
     landmarks with their descriptors and view layers (``views``; [] in the quick
     match, which uses the fused descriptors alone), the frame's ``timer``, and how
-    the try was asked for (retrieved keyframes, prior, gravity, warp)."""
+    the try was asked for: ``retrieved``, the keyframes retrieval agreement reads
+    (the first ``retrieval_top_k``, also of a wide try), the prior, gravity, warp."""
 
     kp: np.ndarray
     desc: np.ndarray
