@@ -134,13 +134,13 @@ def test_guided_pose_wins_on_distinct_landmarks_not_repeated_ones(loc, e2e_scene
     f = e2e_scene.train[10]
     img, cam = loc._prepare(f.rgb, f.camera)
     o = loc.options
-    kp, desc = loc._extract(img, 0.0, 1.0, o.max_keypoints, _Timer())
+    kp, desc = loc._extract(img, 0.0, (1.0, 1.0), o.max_keypoints, _Timer())
     _, ids = loc._candidates(desc, cam, None, o.retrieval_top_k, _Timer())
     lm_desc, views = loc._descriptors(ids), loc._descriptors.views(ids)
     qi, li = loc._match(desc, lm_desc, views)
     qi, li = qi[::4], li[::4]  # a first round with a quarter of the matches
     first = estimate_pose(kp[qi], loc._xyz[ids[li]], cam, loc._pnp)
-    t = _Try(kp, desc, cam, ids, lm_desc, views, _Timer(), (), None, None, (0.0, 1.0))
+    t = _Try(kp, desc, cam, ids, lm_desc, views, _Timer(), (), None, None, (0, 1, 1))
     guided, _, _ = loc._guided(t, first, qi, li)
     assert guided.num_inliers > 2 * first.num_inliers  # re-matching recovers them
     # each first-round inlier seen 4 times: more inliers, the same landmarks

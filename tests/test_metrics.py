@@ -52,15 +52,16 @@ def test_eval_option_parses_localizer_fields_by_their_type():
     assert localizer_option("mutual=true") == ("mutual", True)
     assert localizer_option("latency_budget_ms=100") == ("latency_budget_ms", 100.0)
     assert localizer_option("max_candidates=none") == ("max_candidates", None)
-    assert localizer_option("query_warps=90:1,0:0.5") == (
+    assert localizer_option("query_warps=90:1,0:0.5,0:1:1.41") == (
         "query_warps",
-        ((90.0, 1.0), (0.0, 0.5)),
+        ((90.0, 1.0), (0.0, 0.5), (0.0, 1.0, 1.41)),
     )
     assert localizer_option("query_warps=") == ("query_warps", ())
     for bad, msg in (
         ("bogus=1", "NAME one of"),
         ("min_inliers=x", "takes a value of type int"),
         ("query_warps=90", "ANGLE:SCALE"),
+        ("query_warps=0:1:1:1", "ANGLE:SCALE_X:SCALE_Y"),
     ):
         with pytest.raises(argparse.ArgumentTypeError, match=msg):
             localizer_option(bad)

@@ -14,7 +14,7 @@ from splatloc_rt.warp import BORDER_PX, extract_warped, warp_matrix
 
 ALL_REJECTED = (
     "(also rejected after retrieval of 20, turn 90 deg, turn -90 deg, turn 45 deg, "
-    "turn -45 deg, zoom x0.5)"
+    "turn -45 deg, zoom x0.5, stretch down x1.41, stretch across x1.41)"
 )
 
 
@@ -47,6 +47,28 @@ def test_keypoints_map_back_to_the_given_image(angle, scale):
     assert np.array_equal(feats.descriptors[0], np.eye(5, 4, dtype=np.float32)[0])
 
 
+@pytest.mark.parametrize(
+    "angle, sx, sy", [(0.0, 1.0, 1.5), (0.0, 1.5, 1.0), (0.0, 0.5, 1.0), (90.0, 1, 1.4)]
+)
+def test_a_stretched_query_maps_back_and_stretches_the_turned_image(angle, sx, sy):
+    img = np.zeros((120, 160, 3), np.uint8)
+    x0, y0 = 97, 51
+    img[y0 - 1 : y0 + 2, x0 - 1 : x0 + 2] = 255
+    feats = extract_warped(BrightestPixel(), img, angle, sx, sy)
+    assert len(feats) == 1
+    assert np.abs(feats.keypoints[0] - (x0, y0)).max() <= 1.0 / min(sx, sy) + 0.5
+    # known answer: the turn first, then the stretch along the turned image's axes
+    M = warp_matrix(160, 120, angle, sx, sy)
+    c = np.array([79.5, 59.5])
+    a = np.radians(angle)
+    R = np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+    turned = R @ ([x0, y0] - c)
+    assert np.allclose(M[:, :2] @ [x0, y0] + M[:, 2], c + [sx, sy] * turned)
+    # equal scales are OpenCV's own matrix, exactly (the zoom's poses unchanged)
+    zoom = cv2.getRotationMatrix2D(tuple(c), 30, 0.5)
+    assert np.array_equal(warp_matrix(160, 120, 30.0, 0.5, 0.5), zoom)
+
+
 def test_keypoints_near_the_image_edge_are_dropped():
     img = np.zeros((120, 160, 3), np.uint8)
     img[BORDER_PX // 2, 80] = 255  # inside the image but within the border
@@ -61,19 +83,27 @@ def test_keypoints_near_the_image_edge_are_dropped():
 @pytest.mark.parametrize(
     "value, match",
     [
-        (((0.0, 1.0),), "not \\(0, 1\\)"),
+        (((0.0, 1.0),), "not \\(0, 1, 1\\)"),
+        (((0.0, 1.0, 1.0),), "not \\(0, 1, 1\\)"),
         (((200.0, 1.0),), "angle in"),
-        (((90.0, 0.1),), "scale in"),
-        (((90.0, 2.0),), "scale in"),
-        (((float("nan"), 1.0),), "pairs"),
-        ((90.0,), "pairs"),
+        (((90.0, 0.1),), "scales in"),
+        (((90.0, 2.0),), "equal scales at most 1"),
+        (((0.0, 1.0, 2.5),), "scales in"),
+        (((0.0, 1.0, 1.0, 1.0),), "scale_x, scale_y"),
+        (((float("nan"), 1.0),), "angle_deg"),
+        ((90.0,), "angle_deg"),
         ([(90.0, 1.0)], "tuple"),
-        (((90.0, 1.0), (90.0, 1.0)), "repeats"),
+        (((90.0, 1.0), (90.0, 1.0, 1.0)), "repeats"),
     ],
 )
 def test_bad_warps_are_explained(value, match):
     with pytest.raises(ValueError, match=match):
         LocalizerOptions(query_warps=value)
+
+
+def test_warps_take_one_form_inside():
+    o = LocalizerOptions(query_warps=((90, 1), (0.0, 0.5), (0, 1, 1.5)))
+    assert o.query_warps == ((90.0, 1.0, 1.0), (0.0, 0.5, 0.5), (0.0, 1.0, 1.5))
 
 
 def _turned(frame, angle):
@@ -101,7 +131,7 @@ def test_a_turned_query_localizes_through_the_retry(e2e_map, e2e_scene):
     ) as loc:
         res = loc.localize(img, cam)
     assert res.success, res.reason
-    assert res.query_warp == (-90.0, 1.0)
+    assert res.query_warp == (-90.0, 1.0, 1.0)
     dt, dr = pose_error(res.cam_from_world, cam_from_world)
     assert dt < 0.02 and dr < 1.0, (dt, dr)
     # the retry ran a second extraction, and its time is in the frame's timings
@@ -111,6 +141,29 @@ def test_a_turned_query_localizes_through_the_retry(e2e_map, e2e_scene):
     assert (
         not plain.success or pose_error(plain.cam_from_world, cam_from_world)[0] < 0.02
     )
+
+
+def test_a_foreshortened_query_localizes_through_the_stretch(e2e_map, e2e_scene):
+    """A frame squeezed to half its height is the view of a camera with half the
+    vertical focal length: the try stretched down by 2 gives the extractor the
+    mapped texture back, and its pose comes out in the squeezed image's pixels."""
+    from dataclasses import replace
+
+    from splatloc_rt.localizer import _Timer
+
+    f = e2e_scene.train[10]
+    cam = f.camera
+    h, w = f.rgb.shape[:2]
+    M = warp_matrix(w, h, 0.0, 1.0, 0.5)
+    img = cv2.warpAffine(f.rgb, M, (w, h), flags=cv2.INTER_AREA)
+    squeezed = replace(cam, fy=cam.fy / 2, cy=0.5 * cam.cy + 0.25 * (h - 1))
+    with Localizer.from_file(e2e_map) as loc:
+        img, squeezed = loc._prepare(img, squeezed)
+        res = loc._attempt(img, squeezed, None, None, _Timer(), 0.0, (1.0, 2.0))
+    assert res.success, res.reason
+    assert res.query_warp == (0.0, 1.0, 2.0)
+    dt, dr = pose_error(res.cam_from_world, invert_pose(f.T_wc))
+    assert dt < 0.02 and dr < 1.0, (dt, dr)
 
 
 def test_failed_retries_are_reported_and_blank_frames_not_retried(e2e_map, e2e_scene):
@@ -165,12 +218,13 @@ def test_turn_with_most_support_wins_unless_a_rival_pose_is_close(
 ):
 
     def attempt(
-        image, cam, prior, gravity, timer, angle=0.0, scale=1.0, quick=False, top_k=None
-    ):
-        if top_k is None and angle in tries:
+        image, cam, prior, gravity, timer, angle=0.0, scale=(1, 1), quick=False,
+        top_k=None,
+    ):  # fmt: skip
+        if top_k is None and scale == (1, 1) and angle in tries:
             n, x = tries[angle]
             return LocalizeResult(
-                True, _pose(x), num_inliers=n, query_warp=(angle, scale)
+                True, _pose(x), num_inliers=n, query_warp=(angle, *scale)
             )
         return LocalizeResult(False, np.eye(4), reason="9 inliers < min_inliers 30")
 
@@ -182,7 +236,7 @@ def test_turn_with_most_support_wins_unless_a_rival_pose_is_close(
         assert not res.success and want in res.reason, res.reason
         assert res.reason.startswith("ambiguous") or res.reason.startswith("9 inliers")
     else:
-        assert res.success and res.query_warp == (want, 1.0)
+        assert res.success and res.query_warp == (want, 1.0, 1.0)
 
 
 def test_the_wide_try_reuses_the_keypoints_and_finds_the_place_retrieval_missed(
@@ -225,7 +279,7 @@ def test_the_wide_try_reuses_the_keypoints_and_finds_the_place_retrieval_missed(
         )
     res = results[10_000]
     assert res.success, res.reason
-    assert len(res.retrieved) == n_kf and res.query_warp == (0.0, 1.0)
+    assert len(res.retrieved) == n_kf and res.query_warp == (0.0, 1.0, 1.0)
     assert pose_error(res.cam_from_world, invert_pose(f.T_wc))[0] < 0.01
 
 

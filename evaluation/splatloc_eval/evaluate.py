@@ -223,14 +223,17 @@ def localizer_option(text: str) -> tuple[str, object]:
         return name, None
     # the annotation names the type: "int | None", "float", "bool", "str" ...
     annotation = str(fields[name].type).split(" | ")[0]
-    if annotation == "tuple[tuple[float, float], ...]":  # "A:S,A:S"; empty for ()
+    if annotation == "tuple[tuple[float, ...], ...]":  # "A:S,A:SX:SY"; empty: ()
+        warps = [v.split(":") for v in value.split(",") if v.strip()]
         try:
-            pairs = [v.split(":") for v in value.split(",") if v.strip()]
-            return name, tuple((float(a), float(s)) for a, s in pairs)
+            if any(len(w) not in (2, 3) for w in warps):
+                raise ValueError
+            return name, tuple(tuple(map(float, w)) for w in warps)
         except ValueError:
             raise argparse.ArgumentTypeError(
-                f"--option {name} takes ANGLE:SCALE pairs separated by commas "
-                f"(e.g. 90:1,0:0.5; empty for none), got {value!r}"
+                f"--option {name} takes ANGLE:SCALE or ANGLE:SCALE_X:SCALE_Y warps "
+                f"separated by commas (e.g. 90:1,0:0.5,0:1:1.41; empty for none), "
+                f"got {value!r}"
             ) from None
     kind = {"int": int, "float": float, "bool": bool, "str": str}[annotation]
     if kind is bool:
@@ -295,8 +298,8 @@ def main(argv: list[str] | None = None) -> int:
     add_option_argument(
         p,
         "a LocalizerOptions field, e.g. --option pnp_backend=usac_magsac "
-        "--option retrieval_top_k=3 --option query_warps=90:1,0:0.5 (pairs "
-        "ANGLE:SCALE, empty for none; repeatable)",
+        "--option retrieval_top_k=3 --option query_warps=90:1,0:0.5,0:1:1.41 "
+        "(ANGLE:SCALE or ANGLE:SCALE_X:SCALE_Y, empty for none; repeatable)",
     )
     p.add_argument(
         "--descriptors",

@@ -4,9 +4,10 @@ Per frame: validate -> extract (the map's ONNX extractor) -> retrieve keyframes 
 over the query's descriptors) -> cull landmarks (the retrieved keyframes' visibility
 lists, or the prior pose in video mode) -> descriptors of the candidates (baked, or the
 ONNX decoder behind a cache) -> nearest-neighbour matching -> PROSAC PnP + LM ->
-guided re-matching -> accept or reject; a rejected query is tried again turned
-in-plane or zoomed out (``LocalizerOptions.query_warps``). The result carries
-per-stage timings and, on failure, the reason.
+guided re-matching -> accept or reject; a rejected query is tried again with 20
+keyframes, then turned in-plane, zoomed out or stretched
+(``LocalizerOptions.query_warps``). The result carries per-stage timings and, on
+failure, the reason.
 
 Errors: ``ValueError`` for bad input (image, camera, timestamp), ``MapFormatError``
 (a ValueError) for a bad map, including an embedded graph that fails or breaks its
@@ -67,6 +68,10 @@ became 194 guided, confidence 0.98; in full 160 inliers, 0.2 cm)."""
 
 WIDE_TOP_K: int = 20
 """Default ``LocalizerOptions.wide_top_k``: keyframes the wide try retrieves."""
+
+STRETCH: float = math.sqrt(2.0)
+"""The default warps' one-axis stretch: ASIFT's tilt step (a surface turned 45 deg
+further from the camera is foreshortened by about this much)."""
 
 QUICK_KEYPOINTS: dict[str, int] = {"xfeat": 0}
 """Default ``LocalizerOptions.quick_keypoints`` per extractor network (the map's
@@ -165,23 +170,29 @@ class LocalizerOptions:
     """Fewest inliers per match to accept a pose (see ``AcceptConfig``)."""
     max_reprojection_error_px: float = AcceptConfig.max_reprojection_error_px
     """Largest mean inlier reprojection error to accept a pose."""
-    query_warps: tuple[tuple[float, float], ...] = (
-        (90.0, 1.0),
-        (-90.0, 1.0),
-        (45.0, 1.0),
-        (-45.0, 1.0),
-        (0.0, 0.5),
+    query_warps: tuple[tuple[float, ...], ...] = (
+        (90.0, 1.0, 1.0),
+        (-90.0, 1.0, 1.0),
+        (45.0, 1.0, 1.0),
+        (-45.0, 1.0, 1.0),
+        (0.0, 0.5, 0.5),
+        (0.0, 1.0, STRETCH),
+        (0.0, STRETCH, 1.0),
     )
-    """(angle_deg, scale) warps of a query the unwarped attempt rejects: each turns
-    it in-plane (counter-clockwise, about the image centre) and scales it (< 1: zoom
-    out) before extraction (:mod:`splatloc_rt.warp`); the accepted pose with most
+    """(angle_deg, scale_x, scale_y) warps of a query the unwarped attempt rejects
+    (an (angle_deg, scale) pair means (angle_deg, scale, scale)): each turns it
+    in-plane (counter-clockwise, about the image centre), then scales it across and
+    down (:mod:`splatloc_rt.warp`) before extraction; the accepted pose with most
     inliers wins, rival poses elsewhere reject the frame as ambiguous; () disables.
     ALIKED descriptors are neither rotation- nor scale-invariant: a phone in
-    portrait or a steep look down at a wall sees the mapped textures turned, and a
+    portrait or a steep look down at a wall sees the mapped textures turned, a
     view 3x closer than the mapping sees them at a scale the extractor's two
-    pyramid levels do not reach. On the room's viewpoint split the turns take
-    5cm/5deg from 60.7 to 66.0 % and the zoom to 74.0 % (test split 98.0 to
-    99.3 %), 0 wrong poses (demo report; README, "Decisions"). Each warp costs
+    pyramid levels do not reach (the zoom out, equal scales < 1), and a floor or
+    wall seen more obliquely than the mapping saw it is foreshortened along one
+    axis (the stretches, x sqrt 2 down or across: ASIFT's tilt simulation). On the
+    room's viewpoint split the turns take 5cm/5deg from 60.7 to 66.0 % and the
+    zoom to 74.0 % (test split 98.0 to 99.3 %), 0 wrong poses (demo report;
+    README, "Decisions"); the stretches: README, "Decisions". Each warp costs
     one extraction, paid only by frames the first attempt rejects (with a measured
     gravity, the first attempt is already turned upright); flat (blank)
     frames are not retried, nor video frames localized from a prior; with
@@ -271,20 +282,18 @@ class LocalizerOptions:
         if not 0 <= self.min_inlier_ratio <= 1:
             raise ValueError("LocalizerOptions.min_inlier_ratio must be in [0, 1]")
         warps = self.query_warps
-        if not isinstance(warps, tuple) or not all(
-            isinstance(w, tuple)
-            and len(w) == 2
-            and all(isinstance(v, int | float) and math.isfinite(v) for v in w)
-            and -180 < w[0] <= 180
-            and 0.25 <= w[1] <= 1
-            and w != (0, 1)
-            for w in warps
-        ):
+        if not isinstance(warps, tuple) or not all(map(_valid_warp, warps)):
             raise ValueError(
-                "LocalizerOptions.query_warps must be a tuple of (angle_deg, scale) "
-                "pairs with angle in (-180, 180] and scale in [0.25, 1], not (0, 1) "
-                f"(the unwarped attempt), got {warps!r}"
+                "LocalizerOptions.query_warps must be a tuple of (angle_deg, "
+                "scale_x, scale_y) (or (angle_deg, scale)) with angle in (-180, 180],"
+                " scales in [0.25, 2], equal scales at most 1 (a zoom out), not "
+                f"(0, 1, 1) (the unwarped attempt), got {warps!r}"
             )
+        # one form inside: (angle, scale) is (angle, scale, scale)
+        warps = tuple(
+            tuple(map(float, w if len(w) == 3 else (*w, w[1]))) for w in warps
+        )
+        object.__setattr__(self, "query_warps", warps)
         if len(set(warps)) != len(warps):
             raise ValueError(f"LocalizerOptions.query_warps repeats a warp: {warps!r}")
         if not 0 <= self.min_confidence <= 1:
@@ -350,8 +359,9 @@ class LocalizeResult:
     optimisation; ``reason`` says so)."""
     inliers: np.ndarray | None = field(default=None, repr=False)
     """(num_matches, 4) float32 rows (u, v, landmark id, inlier) for drawing."""
-    query_warp: tuple[float, float] = (0.0, 1.0)
-    """(angle_deg, scale) warp of the query that gave an accepted pose ((0, 1): none;
+    query_warp: tuple[float, float, float] = (0.0, 1.0, 1.0)
+    """(angle_deg, scale_x, scale_y) warp of the query that gave an accepted pose
+    ((0, 1, 1): none;
     see ``LocalizerOptions.query_warps``; with a measured gravity the turns start
     from the upright one, :func:`upright_turn_deg`). Keypoints are in the given
     image."""
@@ -415,10 +425,37 @@ _ATTEMPT_WINDOW = 8
 log = logging.getLogger("splatloc_rt")
 
 
-def _warp_name(warp: tuple[float, float]) -> str:
-    angle, scale = warp
+def _valid_warp(w) -> bool:
+    """One ``query_warps`` entry: (angle, scale) or (angle, scale_x, scale_y), see
+    ``LocalizerOptions.query_warps``."""
+    if not (
+        isinstance(w, tuple)
+        and len(w) in (2, 3)
+        and all(isinstance(v, int | float) and math.isfinite(v) for v in w)
+    ):
+        return False
+    angle, sx, sy = w if len(w) == 3 else (*w, w[1])
+    return (
+        -180 < angle <= 180
+        and 0.25 <= sx <= 2
+        and 0.25 <= sy <= 2
+        and (sx != sy or sx <= 1)
+        and (angle, sx, sy) != (0, 1, 1)
+    )
+
+
+def _warp_name(warp: tuple[float, float, float]) -> str:
+    angle, sx, sy = warp
     parts = [f"turn {angle:g} deg"] if angle else []
-    return " + ".join(parts + ([f"zoom x{scale:g}"] if scale != 1 else []))
+    if sx == sy != 1:
+        parts.append(f"zoom x{sx:g}")
+    elif sx != sy:
+        parts.append(
+            f"stretch down x{sy:.2f}" if sx == 1
+            else f"stretch across x{sx:.2f}" if sy == 1
+            else f"scale x{sx:.2f} across, x{sy:.2f} down"
+        )  # fmt: skip
+    return " + ".join(parts)
 
 
 UPRIGHT_MIN_DEG = 15.0
@@ -476,7 +513,7 @@ def _judged(
     verdict: Assessment,
     rows: np.ndarray,
     facts: dict,
-    warp: tuple[float, float],
+    warp: tuple[float, float, float],
 ) -> LocalizeResult:
     """The try's result once :func:`.accept.assess` has judged its pose."""
     measured = {
@@ -974,12 +1011,13 @@ class Localizer:
         o = self.options
         budget = o.latency_budget_ms
         one_more = float(np.median(self._attempt_ms))
-        tries: list[tuple[str, float, float, int | None]] = [
-            (_warp_name((a, sc)), _wrapped(turn + a), sc, None)
-            for a, sc in o.query_warps
+        tries: list[tuple[str, float, tuple[float, float], int | None]] = [
+            (_warp_name(w), _wrapped(turn + w[0]), w[1:], None) for w in o.query_warps
         ]
         if o.wide_top_k > o.retrieval_top_k:  # first: it extracts nothing
-            tries.insert(0, (f"retrieval of {o.wide_top_k}", turn, 1.0, o.wide_top_k))
+            tries.insert(
+                0, (f"retrieval of {o.wide_top_k}", turn, (1.0, 1.0), o.wide_top_k)
+            )
         tried: list[str] = []
         accepted: list[tuple[str, LocalizeResult]] = []
         stopped = ""
@@ -995,7 +1033,8 @@ class Localizer:
             res = self._attempt(
                 image, cam, None, gravity, timer, angle, scale, top_k=top_k
             )
-            if res.success and scale < 1 and not self._zoom_agrees(res, scale):
+            zoom = scale[0] == scale[1] < 1
+            if res.success and zoom and not self._zoom_agrees(res, scale[0]):
                 continue
             if res.success:
                 accepted.append((name, res))
@@ -1059,13 +1098,14 @@ class Localizer:
         gravity: np.ndarray | None,
         timer: _Timer,
         angle_deg: float = 0.0,
-        scale: float = 1.0,
+        scale: tuple[float, float] = (1.0, 1.0),
         quick: bool = False,
         top_k: int | None = None,
     ) -> LocalizeResult:
-        """One try on the query warped by (``angle_deg``, ``scale``) (:mod:`.warp`;
-        (0, 1): as given); stage timings add up in ``timer`` over the tries. Each
-        stage that leaves too little for the next ends the try with its reason.
+        """One try on the query warped by ``angle_deg`` and ``scale`` (across, down;
+        :mod:`.warp`; (0, (1, 1)): as given); stage timings add up in ``timer``
+        over the tries. Each stage that leaves too little for the next ends the try
+        with its reason.
         ``quick``: first with ``LocalizerOptions.quick_keypoints`` (the first
         attempt of a frame); ``top_k``: keyframes retrieved instead of
         ``retrieval_top_k`` (the wide try)."""
@@ -1087,7 +1127,7 @@ class Localizer:
         facts["num_candidates"] = len(ids)
         with timer.stage("decode"):
             lm_desc = self._descriptors(ids)
-        warp = (float(angle_deg), float(scale))
+        warp = (float(angle_deg), *map(float, scale))
         # the first retrieval_top_k of a wide retrieval are the first attempt's
         agree = retrieved[: o.retrieval_top_k]
         t = _Try(kp, desc, cam, ids, lm_desc, [], timer, agree, prior, gravity, warp)
@@ -1139,21 +1179,22 @@ class Localizer:
         self,
         image: np.ndarray,
         angle_deg: float,
-        scale: float,
+        scale: tuple[float, float],
         n_kp: int,
         timer: _Timer,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(keypoints, descriptors) of the warped query, the best ``n_kp``; each
         warp extracted once per frame (the wide try reuses the first attempt's)."""
-        feats = self._features.get((angle_deg, scale))
+        key = (angle_deg, *scale)
+        feats = self._features.get(key)
         if feats is None:
             with timer.stage("extract"):
                 feats = (
-                    extract_warped(self._extractor, image, angle_deg, scale)
-                    if (angle_deg, scale) != (0.0, 1.0)
+                    extract_warped(self._extractor, image, angle_deg, *scale)
+                    if key != (0.0, 1.0, 1.0)
                     else self._extractor(image)
                 )
-            self._features[(angle_deg, scale)] = feats
+            self._features[key] = feats
         return feats.keypoints[:n_kp], feats.descriptors[:n_kp]
 
     def _views(self, ids: np.ndarray, timer: _Timer) -> list[np.ndarray]:
