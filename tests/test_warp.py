@@ -14,7 +14,7 @@ from splatloc_rt.warp import BORDER_PX, extract_warped, warp_matrix
 
 ALL_REJECTED = (
     "(also rejected after retrieval of 20, turn 90 deg, turn -90 deg, turn 45 deg, "
-    "turn -45 deg, zoom x0.5, stretch down x1.41, stretch across x1.41)"
+    "turn -45 deg, zoom x0.5, stretch down x1.41)"
 )
 
 

@@ -70,8 +70,8 @@ WIDE_TOP_K: int = 20
 """Default ``LocalizerOptions.wide_top_k``: keyframes the wide try retrieves."""
 
 STRETCH: float = math.sqrt(2.0)
-"""The default warps' one-axis stretch: ASIFT's tilt step (a surface turned 45 deg
-further from the camera is foreshortened by about this much)."""
+"""The default warps' one-axis stretch: ASIFT's tilt step (a floor seen at 45 deg
+instead of frontally is foreshortened by this much)."""
 
 QUICK_KEYPOINTS: dict[str, int] = {"xfeat": 0}
 """Default ``LocalizerOptions.quick_keypoints`` per extractor network (the map's
@@ -177,7 +177,6 @@ class LocalizerOptions:
         (-45.0, 1.0, 1.0),
         (0.0, 0.5, 0.5),
         (0.0, 1.0, STRETCH),
-        (0.0, STRETCH, 1.0),
     )
     """(angle_deg, scale_x, scale_y) warps of a query the unwarped attempt rejects
     (an (angle_deg, scale) pair means (angle_deg, scale, scale)): each turns it
@@ -187,15 +186,16 @@ class LocalizerOptions:
     ALIKED descriptors are neither rotation- nor scale-invariant: a phone in
     portrait or a steep look down at a wall sees the mapped textures turned, a
     view 3x closer than the mapping sees them at a scale the extractor's two
-    pyramid levels do not reach (the zoom out, equal scales < 1), and a floor or
-    wall seen more obliquely than the mapping saw it is foreshortened along one
-    axis (the stretches, x sqrt 2 down or across: ASIFT's tilt simulation). On the
-    room's viewpoint split the turns take 5cm/5deg from 60.7 to 66.0 % and the
-    zoom to 74.0 % (test split 98.0 to 99.3 %), 0 wrong poses (demo report;
-    README, "Decisions"); the stretches: README, "Decisions". Each warp costs
-    one extraction, paid only by frames the first attempt rejects (with a measured
-    gravity, the first attempt is already turned upright); flat (blank)
-    frames are not retried, nor video frames localized from a prior; with
+    pyramid levels do not reach (the zoom out, equal scales < 1), and a floor seen
+    more steeply than the mapping saw it is foreshortened down the image (the
+    stretch x sqrt 2 down: ASIFT's tilt simulation along one axis; the same
+    across, ``(0, STRETCH, 1)``, adds right poses and near misses alike, so it is
+    not a default). On the room's viewpoint split the turns take 5cm/5deg from
+    60.7 to 66.0 % and the zoom to 74.0 % (test split 98.0 to 99.3 %), 0 wrong
+    poses (demo report; README, "Decisions"); the stretch: README, "Decisions".
+    Each warp costs one extraction, paid only by frames the first attempt rejects
+    (with a measured gravity, the first attempt is already turned upright); flat
+    (blank) frames are not retried, nor video frames localized from a prior; with
     ``latency_budget_ms`` set, no warp starts once the frame has spent it."""
     max_clipped_fraction: float = AcceptConfig.max_clipped_fraction
     """Frames with more of their pixels clipped (over- or under-exposed) are
@@ -361,10 +361,9 @@ class LocalizeResult:
     """(num_matches, 4) float32 rows (u, v, landmark id, inlier) for drawing."""
     query_warp: tuple[float, float, float] = (0.0, 1.0, 1.0)
     """(angle_deg, scale_x, scale_y) warp of the query that gave an accepted pose
-    ((0, 1, 1): none;
-    see ``LocalizerOptions.query_warps``; with a measured gravity the turns start
-    from the upright one, :func:`upright_turn_deg`). Keypoints are in the given
-    image."""
+    ((0, 1, 1): none; see ``LocalizerOptions.query_warps``; with a measured gravity
+    the turns start from the upright one, :func:`upright_turn_deg`). Keypoints are
+    in the given image."""
     confidence: float = 0.0
     """Calibrated probability in [0, 1] that the pose is within 5 cm / 5 deg
     (:mod:`splatloc_rt.accept`; fitted on scenes the reported tests never see). Set
