@@ -588,7 +588,7 @@ class _Try:
     retrieved: tuple[int, ...]
     prior: np.ndarray | None
     gravity: np.ndarray | None
-    warp: tuple[float, float]
+    warp: tuple[float, float, float]
 
 
 class Localizer:

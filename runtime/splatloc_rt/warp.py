@@ -8,8 +8,8 @@ the query back, or shrinking it so that the extractor's pyramid reaches the map'
 scale, is exact (no depth needed) and costs one extraction; the localizer does it
 only for frames the unwarped attempt rejects (``LocalizerOptions.query_warps``).
 Stretching it along one image axis undoes some of the foreshortening of a surface
-seen more obliquely than the mapping saw it (ASIFT's tilt simulation, one tilt
-along each axis instead of its grid of tilts and longitudes).
+seen more obliquely than the mapping saw it (ASIFT's tilt simulation, with one
+tilt instead of its grid of tilts and longitudes: the default stretches down).
 """
 
 from __future__ import annotations
