@@ -281,19 +281,16 @@ class LocalizerOptions:
                 raise ValueError(f"LocalizerOptions.{name} must be >= 1")
         if not 0 <= self.min_inlier_ratio <= 1:
             raise ValueError("LocalizerOptions.min_inlier_ratio must be in [0, 1]")
-        warps = self.query_warps
-        if not isinstance(warps, tuple) or not all(map(_valid_warp, warps)):
+        given = self.query_warps
+        warps = tuple(map(_as_warp, given)) if isinstance(given, tuple) else (None,)
+        if None in warps:
             raise ValueError(
                 "LocalizerOptions.query_warps must be a tuple of (angle_deg, "
                 "scale_x, scale_y) (or (angle_deg, scale)) with angle in (-180, 180],"
                 " scales in [0.25, 2], equal scales at most 1 (a zoom out), not "
-                f"(0, 1, 1) (the unwarped attempt), got {warps!r}"
+                f"(0, 1, 1) (the unwarped attempt), got {given!r}"
             )
-        # one form inside: (angle, scale) is (angle, scale, scale)
-        warps = tuple(
-            tuple(map(float, w if len(w) == 3 else (*w, w[1]))) for w in warps
-        )
-        object.__setattr__(self, "query_warps", warps)
+        object.__setattr__(self, "query_warps", warps)  # one form inside
         if len(set(warps)) != len(warps):
             raise ValueError(f"LocalizerOptions.query_warps repeats a warp: {warps!r}")
         if not 0 <= self.min_confidence <= 1:
@@ -424,23 +421,25 @@ _ATTEMPT_WINDOW = 8
 log = logging.getLogger("splatloc_rt")
 
 
-def _valid_warp(w) -> bool:
-    """One ``query_warps`` entry: (angle, scale) or (angle, scale_x, scale_y), see
-    ``LocalizerOptions.query_warps``."""
+def _as_warp(w) -> tuple[float, float, float] | None:
+    """One ``query_warps`` entry, (angle, scale) or (angle, scale_x, scale_y), as
+    the float triple (an (angle, scale) pair scales both ways); None when it is not
+    a valid warp (see ``LocalizerOptions.query_warps``)."""
     if not (
         isinstance(w, tuple)
         and len(w) in (2, 3)
         and all(isinstance(v, int | float) and math.isfinite(v) for v in w)
     ):
-        return False
-    angle, sx, sy = w if len(w) == 3 else (*w, w[1])
-    return (
+        return None
+    angle, sx, sy = map(float, w if len(w) == 3 else (*w, w[1]))
+    ok = (
         -180 < angle <= 180
         and 0.25 <= sx <= 2
         and 0.25 <= sy <= 2
         and (sx != sy or sx <= 1)
         and (angle, sx, sy) != (0, 1, 1)
     )
+    return (angle, sx, sy) if ok else None
 
 
 def _warp_name(warp: tuple[float, float, float]) -> str:
