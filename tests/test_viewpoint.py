@@ -111,6 +111,21 @@ def test_view_bins_count_failures_and_keep_infeasible_frames_apart():
     assert rows[("angle", ">45°")]["frames"] == 1
     bad = rows[("infeasible", "infeasible")]
     assert (bad["frames"], bad["wrong"]) == (1, 1)
+    # the target box crosses the bins: 2.5x at 35 deg is in the 2-3x row, not in it
+    cells = [b for axis, b in rows if axis == "target"]
+    assert cells == [
+        f"{sc}, {an}"
+        for sc in ("1-1.5x", "1.5-2x", "2-3x")
+        for an in ("0-15°", "15-30°")
+    ] + ["≤3x, ≤30°"]
+    oblique = rows[("target", "1-1.5x, 15-30°")]
+    assert (oblique["frames"], oblique["correct"], oblique["wrong"]) == (2, 0, 1)
+    far = rows[("target", "2-3x, 0-15°")]
+    assert (far["frames"], far["correct"], far["farther"]) == (1, 1, 1)
+    assert rows[("target", "2-3x, 15-30°")]["frames"] == 0
+    box = rows[("target", "≤3x, ≤30°")]
+    assert (box["frames"], box["correct"], box["wrong"]) == (4, 2, 1)
+    assert (box["closer"], box["farther"], box["recall"]) == (3, 1, 0.5)
     with pytest.raises(ValueError, match="five"):
         view_bins(t, r, s, a, res[:-1])
 
@@ -147,6 +162,7 @@ def test_report_section_and_plot_show_every_method(tmp_path):
     assert "| scale | 1-1.5x | 1 | 1 | 100.0 | 0 | 100.0 |" in text
     assert "ours 5cm/5° %" in text and "SIFT wrong" in text
     assert "| scale | 3-4x | 0 | 1 | – | 0 | 100.0 |" in text  # infeasible, shown
+    assert "| target | ≤3x, ≤30° | 2 | 2 | 50.0 | 0 | 50.0 |" in text
     plot_view_bins(results, tmp_path / "bins.png")
     assert (tmp_path / "bins.png").stat().st_size > 10_000
     assert _viewpoint_section({}) == ""

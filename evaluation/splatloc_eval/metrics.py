@@ -21,6 +21,12 @@ THRESHOLDS: tuple[tuple[float, float], ...] = (
 VIEW_BIN_THRESHOLD: tuple[float, float] = (0.05, 5.0)
 """Recall threshold of the viewpoint bins (5cm/5deg) and of a wrong pose."""
 
+TARGET_BOX: tuple[float, float] = (3.0, 30.0)
+"""Issue 12's target, (scale ratio, degrees): >= 90 % in every bin with both a
+scale ratio and an angle change within these. A scale bin counts every angle, so
+the marginal rows mix frames inside and outside it; the "target" rows cross the
+two."""
+
 
 def within(t_err_m, r_err_deg, threshold: tuple[float, float] | None = None):
     """Errors (scalars or arrays; inf for a failure) within ``threshold`` (metres,
@@ -133,23 +139,40 @@ def view_bins(
             **extra,
         }
 
-    rows = []
-    for axis, value, edges, unit in (
-        ("scale", ratio, SCALE_BINS, "x"),
-        ("angle", a, ANGLE_BINS, "°"),
-    ):
+    known = np.isfinite(s) & np.isfinite(a)
+
+    def bins(value: np.ndarray, edges: tuple[float, ...], unit: str):
+        """(label, mask of every known frame in the bin) per bin, the open last
+        bin only when some frame is in it."""
         for lo, hi in pairwise((*edges, np.inf)):
-            every = (value >= lo) & (value < hi) & np.isfinite(s) & np.isfinite(a)
-            m = feasible & every
-            if not np.isfinite(hi) and not every.any():
-                continue
-            label = f"{lo:g}-{hi:g}{unit}" if np.isfinite(hi) else f">{lo:g}{unit}"
-            extra = {}
-            if axis == "scale":
-                extra = {
-                    "closer": int((m & (s > 0)).sum()),
-                    "farther": int((m & (s < 0)).sum()),
-                }
-            rows.append(row(axis, label, m, every, **extra))
+            every = (value >= lo) & (value < hi) & known
+            if np.isfinite(hi):
+                yield f"{lo:g}-{hi:g}{unit}", every, hi
+            elif every.any():
+                yield f">{lo:g}{unit}", every, hi
+
+    def sides(m: np.ndarray) -> dict:
+        return {"closer": int((m & (s > 0)).sum()), "farther": int((m & (s < 0)).sum())}
+
+    scale_bins = list(bins(ratio, SCALE_BINS, "x"))
+    angle_bins = list(bins(a, ANGLE_BINS, "°"))
+    rows = [
+        row("scale", lb, feasible & e, e, **sides(feasible & e))
+        for lb, e, _ in scale_bins
+    ]
+    rows += [row("angle", lb, feasible & e, e) for lb, e, _ in angle_bins]
+    max_ratio, max_angle = TARGET_BOX
+    box = np.zeros_like(feasible)
+    for s_label, s_every, s_hi in scale_bins:
+        for a_label, a_every, a_hi in angle_bins:
+            if s_hi <= max_ratio and a_hi <= max_angle:
+                every = s_every & a_every
+                box |= every
+                m = feasible & every
+                rows.append(
+                    row("target", f"{s_label}, {a_label}", m, every, **sides(m))
+                )
+    label = f"≤{max_ratio:g}x, ≤{max_angle:g}°"
+    rows.append(row("target", label, feasible & box, box, **sides(feasible & box)))
     rows.append(row("infeasible", "infeasible", ~feasible, ~feasible))
     return rows

@@ -180,21 +180,26 @@ def table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
 
 
 def plot_view_bins(results: dict[str, list[dict]], path: Path) -> None:
-    """Recall at 5cm/5deg per scale bin and per angle bin, one bar per method
-    (``results``: method -> :func:`~.metrics.view_bins` rows); frame counts under
-    the bins (feasible frames), and the infeasible frames' wrong poses in the
-    legend."""
+    """Recall at 5cm/5deg per scale bin, per angle bin and per cell of the target
+    box (both at once), one bar per method (``results``: method ->
+    :func:`~.metrics.view_bins` rows); frame counts under the bins (feasible
+    frames), and the infeasible frames' wrong poses in the legend."""
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.0), dpi=110, sharey=True)
+    fig, axes = plt.subplots(
+        1, 3, figsize=(15, 4.2), dpi=110, sharey=True, width_ratios=(5, 4, 7)
+    )
     width = 0.8 / max(1, len(results))
     for ax, axis, title in (
         (axes[0], "scale", "scale ratio to the best training view"),
         (axes[1], "angle", "viewing-angle change"),
+        (axes[2], "target", "both at once, inside issue 12's target box"),
     ):
         labels = None
         for m, (name, rows) in enumerate(results.items()):
             sel = [r for r in rows if r["axis"] == axis]
-            labels = [f"{r['bin']}\n({r['frames']})" for r in sel]
+            labels = [
+                f"{r['bin'].replace(', ', chr(10))}\n({r['frames']})" for r in sel
+            ]
             bad = next((r for r in rows if r["axis"] == "infeasible"), None)
             tag = (
                 f"{name} ({bad['wrong']}/{bad['frames']} infeasible wrong)"
@@ -216,8 +221,8 @@ def plot_view_bins(results: dict[str, list[dict]], path: Path) -> None:
         ax.set_ylim(0, 100)
         ax.grid(alpha=0.3, axis="y")
     axes[0].set_ylabel("localized within 5 cm / 5° (%)")
-    # three columns: five methods and the target line fit the width in two rows
-    fig.legend(loc="upper center", ncol=3, fontsize=8, frameon=False)
+    # four columns: up to seven methods and the target line fit in two rows
+    fig.legend(loc="upper center", ncol=4, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0, 1, 0.86))
     fig.savefig(path)
     plt.close(fig)
