@@ -126,6 +126,12 @@ def test_view_bins_count_failures_and_keep_infeasible_frames_apart():
     box = rows[("target", "≤3x, ≤30°")]
     assert (box["frames"], box["correct"], box["wrong"]) == (4, 2, 1)
     assert (box["closer"], box["farther"], box["recall"]) == (3, 1, 0.5)
+    # half-open bins, as everywhere here: exactly 30 deg off is in 30-45, not the box
+    edge = {
+        (x["axis"], x["bin"]): x for x in view_bins([0.01], [0.5], [0.2], [30.0], [0.9])
+    }
+    assert edge[("angle", "30-45°")]["frames"] == 1
+    assert edge[("target", "≤3x, ≤30°")]["frames"] == 0
     with pytest.raises(ValueError, match="five"):
         view_bins(t, r, s, a, res[:-1])
 

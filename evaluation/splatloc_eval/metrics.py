@@ -142,8 +142,8 @@ def view_bins(
     known = np.isfinite(s) & np.isfinite(a)
 
     def bins(value: np.ndarray, edges: tuple[float, ...], unit: str):
-        """(label, mask of every known frame in the bin) per bin, the open last
-        bin only when some frame is in it."""
+        """(label, mask of every known frame in the bin, upper edge) per bin, the
+        open last bin only when some frame is in it."""
         for lo, hi in pairwise((*edges, np.inf)):
             every = (value >= lo) & (value < hi) & known
             if np.isfinite(hi):
