@@ -197,9 +197,8 @@ def plot_view_bins(results: dict[str, list[dict]], path: Path) -> None:
         labels = None
         for m, (name, rows) in enumerate(results.items()):
             sel = [r for r in rows if r["axis"] == axis]
-            labels = [
-                f"{r['bin'].replace(', ', chr(10))}\n({r['frames']})" for r in sel
-            ]
+            # a target cell's "scale, angle" on two lines
+            labels = [r["bin"].replace(", ", "\n") + f"\n({r['frames']})" for r in sel]
             bad = next((r for r in rows if r["axis"] == "infeasible"), None)
             tag = (
                 f"{name} ({bad['wrong']}/{bad['frames']} infeasible wrong)"
