@@ -124,6 +124,37 @@ def test_the_second_hypothesis_runs_on_the_first_round_matches():
     assert both.ambiguous
 
 
+def test_a_rival_found_only_over_the_whole_map_makes_the_frame_ambiguous():
+    # Every first-round match went to one copy (the retrieved keyframes showed
+    # only it): no rival among them. Matched over the map without A's inliers,
+    # the keypoints find the other copy 4 m away, and the frame is ambiguous.
+    rng = np.random.default_rng(7)
+    T = _pose_at(0.0)
+    obj = _scene_points(rng, 200)
+    xyz = np.r_[obj, obj + np.array([4.0, 0, 0])]
+    p2 = _project(T, obj) + rng.normal(0, 0.3, (200, 2))
+    asked = []
+
+    def rivals(inliers):
+        asked.append(inliers)
+        rest = np.setdiff1d(np.arange(400), inliers)
+        twin = rest[rest >= 200]
+        return p2[twin - 200], twin
+
+    pnp, alone = _judge(p2, np.arange(200), xyz)
+    assert not alone.ambiguous and "map_second_inliers" not in alone.evidence
+    _, v = _judge(p2, np.arange(200), xyz, rivals=rivals)
+    np.testing.assert_array_equal(asked[0], np.flatnonzero(pnp.inlier_mask))
+    assert v.ambiguous and "over the whole map" in v.reason
+    assert v.evidence["map_second_distance_m"] > 3.5
+    assert v.evidence["map_second_inliers"] > 0.5 * pnp.num_inliers
+    assert v.evidence["second_ratio"] == 0  # the confidence model's input is unchanged
+    # a rejected pose asks for no rivals
+    asked.clear()
+    _judge(p2[:20], np.arange(20), xyz, rivals=rivals)
+    assert asked == []
+
+
 def test_clustered_inliers_have_low_coverage():
     rng = np.random.default_rng(3)
     T = _pose_at(0.0)
@@ -199,6 +230,7 @@ def test_bad_accept_config_is_explained(kw, match):
     [
         ({"min_confidence": -0.1}, "LocalizerOptions.min_confidence"),
         ({"ambiguity_ratio": 0}, "LocalizerOptions.ambiguity_ratio"),
+        ({"rival_search": "everywhere"}, "rival_search must be 'candidates' or 'map'"),
         ({"prosac_order": "ratio"}, "prosac_order must be 'margin' or 'similarity'"),
     ],
 )

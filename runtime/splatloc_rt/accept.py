@@ -43,6 +43,7 @@ plus O(matches + visible landmarks) numpy.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -357,6 +358,28 @@ def confidence_of(evidence: dict[str, float], weights) -> float:
     return float(1.0 / (1.0 + math.exp(-max(min(z, 50.0), -50.0))))
 
 
+def _rival(T, p2, p3, camera, cfg: AcceptConfig, pnp_options: PnPOptions):
+    """(inliers, camera-centre distance) of the pose RANSAC finds on the matches
+    (``p2`` pixels, ``p3`` world points) that pose ``T`` leaves unexplained, when
+    that pose is far from ``T``; (0, 0.0) otherwise."""
+    out = ~(_residuals(T, p2, p3, camera) < pnp_options.threshold_px)
+    if out.sum() < cfg.min_inliers:
+        return 0, 0.0
+    b = estimate_pose(
+        p2[out],
+        p3[out],
+        camera,
+        replace(
+            pnp_options, iterations=cfg.second_iterations, local_optimization=False
+        ),
+    )
+    if b.success:
+        dist, ang = _pose_gap(T, b.cam_from_world)
+        if dist > cfg.ambiguity_distance_m or ang > cfg.ambiguity_angle_deg:
+            return b.num_inliers, dist
+    return 0, 0.0
+
+
 def assess(
     pnp: PnPResult,
     points2d: np.ndarray,
@@ -371,6 +394,7 @@ def assess(
     first_points2d: np.ndarray | None = None,
     first_landmark_ids: np.ndarray | None = None,
     gravity: np.ndarray | None = None,
+    rivals: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> Assessment:
     """Judge pose ``pnp`` estimated from the matches (``points2d`` (N, 2) pixels,
     ``landmark_ids`` (N,) rows of ``landmarks`` (L, 3) world points).
@@ -380,7 +404,10 @@ def assess(
     visibility evidence (without it those features read 0); ``retrieved`` None
     means no retrieval ran (a video prior culled the landmarks). ``gravity``: the
     measured unit gravity in camera axes, for the gravity rule (needs ``keyframes``
-    with a ``down``).
+    with a ``down``). ``rivals``: given pose A's inlier landmark ids, more
+    (points2d, landmark_ids) matches on which the second hypothesis runs too
+    (the Localizer's ``rival_search="map"``: every keypoint matched to the whole
+    map but A's inliers); asked for only when the floor holds.
     """
     cfg = config
     n_match = len(points2d)
@@ -405,25 +432,14 @@ def assess(
     # second hypothesis on what pose A leaves unexplained
     p2 = points2d if first_points2d is None else first_points2d
     lid = landmark_ids if first_landmark_ids is None else first_landmark_ids
-    second, gap = 0, 0.0
+    second = gap = rival = rival_gap = 0.0
     if cfg.ambiguity_ratio <= 1.0 and not floor:  # a rejected pose needs no rival
-        p3 = landmarks[lid]
-        out = ~(_residuals(T, p2, p3, camera) < pnp_options.threshold_px)
-        if out.sum() >= cfg.min_inliers:
-            b = estimate_pose(
-                p2[out],
-                p3[out],
-                camera,
-                replace(
-                    pnp_options,
-                    iterations=cfg.second_iterations,
-                    local_optimization=False,
-                ),
-            )
-            if b.success:
-                dist, ang = _pose_gap(T, b.cam_from_world)
-                if dist > cfg.ambiguity_distance_m or ang > cfg.ambiguity_angle_deg:
-                    second, gap = b.num_inliers, dist
+        second, gap = _rival(T, p2, landmarks[lid], camera, cfg, pnp_options)
+        if rivals is not None:
+            rp2, rlid = rivals(np.unique(landmark_ids[inl]))
+            rival, rival_gap = _rival(T, rp2, landmarks[rlid], camera, cfg, pnp_options)
+            ev["map_second_inliers"] = float(rival)
+            ev["map_second_distance_m"] = rival_gap
     ev["second_ratio"] = min(second / max(n_in, 1), 2.0)
     # keyframe visibility and retrieval agreement
     agree = recall = retr = 0.0
@@ -464,7 +480,8 @@ def assess(
     ev["predicted_recall"] = recall
     ev["retrieval_agrees"] = retr
     conf = confidence_of(ev, cfg.weights)
-    ambiguous = second >= max(cfg.min_inliers, cfg.ambiguity_ratio * n_in)
+    enough = max(cfg.min_inliers, cfg.ambiguity_ratio * n_in)
+    ambiguous = max(second, rival) >= enough
     ev["second_inliers"] = float(second)
     ev["second_distance_m"] = gap
     off_gravity = ""
@@ -476,8 +493,13 @@ def assess(
     elif off_gravity:
         reason = off_gravity
     elif ambiguous:
+        where, k, d = (
+            ("", second, gap)
+            if second >= enough
+            else (" matched over the whole map", rival, rival_gap)
+        )
         reason = (
-            f"ambiguous: a second pose {gap:.2f} m away has {second} inliers "
+            f"ambiguous: a second pose {d:.2f} m away{where} has {k:.0f} inliers "
             f"against {n_in} (>= ambiguity_ratio {cfg.ambiguity_ratio})"
         )
     elif conf < cfg.min_confidence:

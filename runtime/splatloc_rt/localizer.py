@@ -207,6 +207,16 @@ class LocalizerOptions:
     """A pose far from the first with this share of its inliers (RANSAC on the
     matches the first does not explain) flags the frame ambiguous and rejects it
     (> 1 disables the test)."""
+    rival_search: str = "candidates"
+    """Where that second pose is looked for: ``"candidates"``, the first-round
+    matches to the retrieved keyframes' landmarks; ``"map"``, also every keypoint
+    matched to the whole map but the first pose's inlier landmarks (a period of
+    a tiled wall the retrieved keyframes do not show as a second copy). A
+    rejected first attempt goes on to the retries (``wide_top_k``, the warps):
+    on room seed 7's viewpoint split 6 of 32 wrong poses became right and no
+    right one changed. Off by default: it costs one more match, over the whole
+    map and its view descriptors, per pose that passes the floor (README,
+    "Rejection")."""
     max_gravity_deg: float = AcceptConfig.max_gravity_deg
     """With a measured ``gravity`` passed to ``localize``, the largest angle between
     it and the pose's gravity (the map's down seen from the pose) accepted."""
@@ -306,6 +316,11 @@ class LocalizerOptions:
             raise ValueError(
                 "LocalizerOptions.ambiguity_ratio must be a finite number > 0 "
                 "(> 1 disables the second-hypothesis test)"
+            )
+        if self.rival_search not in ("candidates", "map"):
+            raise ValueError(
+                "LocalizerOptions.rival_search must be 'candidates' or 'map', got "
+                f"{self.rival_search!r}"
             )
         if not (math.isfinite(self.max_gravity_deg) and self.max_gravity_deg > 0):
             raise ValueError(
@@ -1169,6 +1184,10 @@ class Localizer:
                 keyframes=self._kf_index,
                 retrieved=t.retrieved if t.prior is None else None,
                 first_points2d=kp[qi], first_landmark_ids=ids[li], gravity=t.gravity,
+                rivals=(
+                    (lambda inl: self._map_rivals(t, inl))
+                    if self.options.rival_search == "map" else None
+                ),
             )  # fmt: skip
         rows = np.c_[kp[pq], ids[pl], pnp.inlier_mask].astype(np.float32)
         return _judged(pnp, verdict, rows, facts, t.warp)
@@ -1220,6 +1239,23 @@ class Localizer:
         quality = m.margin if o.prosac_order == "margin" else m.similarity
         order = np.argsort(-quality, kind="stable")
         return m.query[order], m.landmark[order]
+
+    def _map_rivals(self, t: _Try, inliers: np.ndarray):
+        """(pixels, landmark ids): the try's keypoints matched to the whole map
+        but pose A's ``inliers``, most similar first (``rival_search="map"``):
+        where a copy of what A explains shows when the retrieved keyframes held
+        one copy only. Descriptors are read for this call and not kept."""
+        every = np.arange(len(self._xyz))
+        m = match_descriptors(
+            t.desc,
+            self._descriptors(every),
+            min_similarity=self.options.min_similarity,
+            views=self._descriptors.views(every),
+            excluded=inliers,
+            pool=self._pool,
+        )
+        order = np.argsort(-m.similarity, kind="stable")
+        return t.kp[m.query[order]], m.landmark[order]
 
     def _first_pose(self, t: _Try, qi, li, lean: bool = False) -> PnPResult:
         """RANSAC PnP on first-round matches, lean (no USAC local optimisation)
