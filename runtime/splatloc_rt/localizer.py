@@ -214,9 +214,10 @@ class LocalizerOptions:
     a tiled wall the retrieved keyframes do not show as a second copy). A
     rejected first attempt goes on to the retries (``wide_top_k``, the warps):
     on room seed 7's viewpoint split 6 of 32 wrong poses became right and no
-    right one changed. Off by default: it costs one more match, over the whole
-    map and its view descriptors, per pose that passes the floor (README,
-    "Rejection")."""
+    right one changed (apartment seed 8: 3 of 5). Off by default for its cost:
+    one more match, over the whole map and its view descriptors, per pose that
+    passes the floor, 206 -> 286 ms median per frame on the room map (README,
+    "Held-out scenes")."""
     max_gravity_deg: float = AcceptConfig.max_gravity_deg
     """With a measured ``gravity`` passed to ``localize``, the largest angle between
     it and the pose's gravity (the map's down seen from the pose) accepted."""
