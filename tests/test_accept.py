@@ -57,6 +57,15 @@ def _project(T, X):
     return uv
 
 
+def _twins(seed: int, n: int = 200):
+    """One object twice, 4 m apart along x; the camera at the origin sees the first
+    copy: (the generator, the (2n, 3) world points, the first copy's pixels)."""
+    rng = np.random.default_rng(seed)
+    obj = _scene_points(rng, n)
+    p2 = _project(_pose_at(0.0), obj) + rng.normal(0, 0.3, (n, 2))
+    return rng, np.r_[obj, obj + np.array([4.0, 0.0, 0.0])], p2
+
+
 def _judge(p2, lid, xyz, cfg=RULES_ONLY, **kw):
     pnp = estimate_pose(p2, xyz[lid], CAM, PNP)
     return pnp, assess(pnp, p2, lid, xyz, CAM, cfg, PNP, **kw)
@@ -83,12 +92,7 @@ def test_a_clean_spread_pose_is_accepted_with_full_evidence():
 def test_a_twin_configuration_with_two_consistent_poses_is_ambiguous():
     # The same object twice, 4 m apart; the query keypoints split their nearest
     # neighbours between the two copies: both poses explain half the matches.
-    rng = np.random.default_rng(1)
-    T = _pose_at(0.0)
-    obj = _scene_points(rng, 200)
-    twin = obj + np.array([4.0, 0.0, 0.0])
-    xyz = np.r_[obj, twin]
-    p2 = _project(T, obj) + rng.normal(0, 0.3, (200, 2))
+    rng, xyz, p2 = _twins(1)
     lid = np.where(rng.random(200) < 0.5, np.arange(200), np.arange(200) + 200)
     pnp, v = _judge(p2, lid, xyz)
     assert pnp.success and v.ambiguous
@@ -106,11 +110,7 @@ def test_a_twin_configuration_with_two_consistent_poses_is_ambiguous():
 def test_the_second_hypothesis_runs_on_the_first_round_matches():
     # Guided re-matching leaves only matches consistent with pose A: the twin is
     # found among the first-round (nearest-neighbour) matches that A left out.
-    rng = np.random.default_rng(2)
-    T = _pose_at(0.0)
-    obj = _scene_points(rng, 200)
-    xyz = np.r_[obj, obj + np.array([4.0, 0, 0])]
-    p2 = _project(T, obj) + rng.normal(0, 0.3, (200, 2))
+    rng, xyz, p2 = _twins(2)
     lid = np.where(rng.random(200) < 0.5, np.arange(200), np.arange(200) + 200)
     pnp = estimate_pose(p2, xyz[lid], CAM, PNP)
     keep = pnp.inlier_mask  # "guided" matches: A's inliers only
@@ -128,11 +128,7 @@ def test_a_rival_found_only_over_the_whole_map_makes_the_frame_ambiguous():
     # Every first-round match went to one copy (the retrieved keyframes showed
     # only it): no rival among them. Matched over the map without A's inliers,
     # the keypoints find the other copy 4 m away, and the frame is ambiguous.
-    rng = np.random.default_rng(7)
-    T = _pose_at(0.0)
-    obj = _scene_points(rng, 200)
-    xyz = np.r_[obj, obj + np.array([4.0, 0, 0])]
-    p2 = _project(T, obj) + rng.normal(0, 0.3, (200, 2))
+    _, xyz, p2 = _twins(7)
     asked = []
 
     def rivals(inliers):
