@@ -16,7 +16,9 @@ and an ``ambiguous`` flag:
 - **second hypothesis**: RANSAC again on the first-round (nearest-neighbour) matches
   that pose A does not explain; a pose B farther than ``ambiguity_distance_m`` or
   ``ambiguity_angle_deg`` from A with at least ``ambiguity_ratio`` of A's support makes
-  the frame ``ambiguous`` (two places fit: a twin) and it is rejected;
+  the frame ``ambiguous`` (two places fit: a twin) and it is rejected; the caller's
+  ``rivals`` (the Localizer's ``rival_search="map"``) give more matches for the same
+  test: a copy that every keypoint's nearest neighbour missed;
 - **keyframe visibility**: the mapping keyframes nearest to pose A predict which
   landmarks it sees; ``keyframe_agreement`` is the share of inliers among them and
   ``predicted_recall`` the share of those predicted in the image that are inliers
@@ -235,7 +237,8 @@ class Assessment:
     ambiguous: bool
     """A far-away second pose has comparable support (twin places)."""
     evidence: dict[str, float]
-    """:data:`FEATURES` plus ``second_inliers``, ``second_distance_m`` and, when
+    """:data:`FEATURES` plus ``second_inliers``, ``second_distance_m``, with
+    ``rivals`` ``map_second_inliers`` and ``map_second_distance_m``, and, when
     the gravity rule ran, ``gravity_deg``."""
 
 
