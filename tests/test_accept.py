@@ -141,7 +141,7 @@ def test_a_rival_found_only_over_the_whole_map_makes_the_frame_ambiguous():
     assert not alone.ambiguous and "map_second_inliers" not in alone.evidence
     _, v = _judge(p2, np.arange(200), xyz, rivals=rivals)
     np.testing.assert_array_equal(asked[0], np.flatnonzero(pnp.inlier_mask))
-    assert v.ambiguous and "over the whole map" in v.reason
+    assert v.ambiguous and "map-wide rivals" in v.reason
     assert v.evidence["map_second_distance_m"] > 3.5
     assert v.evidence["map_second_inliers"] > 0.5 * pnp.num_inliers
     assert v.evidence["second_ratio"] == 0  # the confidence model's input is unchanged
@@ -226,7 +226,7 @@ def test_bad_accept_config_is_explained(kw, match):
     [
         ({"min_confidence": -0.1}, "LocalizerOptions.min_confidence"),
         ({"ambiguity_ratio": 0}, "LocalizerOptions.ambiguity_ratio"),
-        ({"rival_search": "everywhere"}, "rival_search must be 'candidates' or 'map'"),
+        ({"rival_search": "all"}, "rival_search must be 'candidates', 'map' or None"),
         ({"prosac_order": "ratio"}, "prosac_order must be 'margin' or 'similarity'"),
     ],
 )

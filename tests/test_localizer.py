@@ -83,13 +83,15 @@ def test_guided_rematching_only_refines_an_acceptable_pose(e2e_map, e2e_scene):
     assert "guided" not in plain.timings_ms and plain.num_inliers <= res.num_inliers
 
 
-def test_rival_search_over_the_map_leaves_a_unique_view_as_it_was(
+def test_the_map_wide_rival_search_leaves_a_unique_view_as_it_was(
     loc, e2e_map, e2e_scene, monkeypatch
 ):
-    # The tiny scene has no twin: matched over the whole map but the pose's
+    # The tiny scene has no twin: matched to the look-alikes of the pose's
     # inliers, the keypoints find no rival, and the pose is the default's.
     f = e2e_scene.train[10]
-    plain = loc.localize(f.rgb, f.camera)
+    assert loc.options.rival_search == "map"  # ALIKED's default (RIVAL_SEARCH)
+    with Localizer.from_file(e2e_map, LocalizerOptions(rival_search="candidates")) as c:
+        plain = c.localize(f.rgb, f.camera)
     seen = []
     rivals = Localizer._map_rivals
 
@@ -101,13 +103,27 @@ def test_rival_search_over_the_map_leaves_a_unique_view_as_it_was(
     monkeypatch.setattr(Localizer, "_map_rivals", spy)
     with Localizer.from_file(e2e_map, LocalizerOptions(rival_search="map")) as other:
         res = other.localize(f.rgb, f.camera)
-    assert res.success and not res.ambiguous, res.reason
-    np.testing.assert_allclose(res.cam_from_world, plain.cam_from_world, atol=1e-9)
-    assert "map_second_inliers" not in plain.evidence
-    assert res.evidence["map_second_inliers"] < 0.5 * res.num_inliers
-    inliers, ids = seen[-1]
-    assert len(ids) > 100 and not np.isin(ids, inliers).any()
-    assert np.array_equal(inliers, np.unique(res.inliers[res.inliers[:, 3] > 0, 2]))
+        assert res.success and not res.ambiguous, res.reason
+        np.testing.assert_allclose(res.cam_from_world, plain.cam_from_world, atol=1e-9)
+        assert "map_second_inliers" not in plain.evidence
+        assert res.evidence["map_second_inliers"] < 0.5 * res.num_inliers
+        inliers, ids = seen[-1]
+        assert len(ids) > 100 and not np.isin(ids, inliers).any()
+        assert np.array_equal(inliers, np.unique(res.inliers[res.inliers[:, 3] > 0, 2]))
+        # the rivals' landmarks are look-alikes of the inliers, and the table is the
+        # brute-force one: per landmark, the most similar others over view layers
+        table = other._lookalikes()
+        assert np.isin(ids, table[inliers]).all()
+        every = np.arange(len(table))
+        desc = other._descriptors(every)
+        sim = desc @ desc.T
+        for v in other._descriptors.views(every):
+            sim = np.maximum(sim, desc @ v.T)
+        np.fill_diagonal(sim, -np.inf)
+        rows = np.linspace(0, len(table) - 1, 25).astype(int)
+        for i in rows:
+            want = np.sort(sim[i])[-localizer.LOOKALIKES :]
+            np.testing.assert_allclose(np.sort(sim[i, table[i]]), want, rtol=1e-5)
 
 
 def test_quick_first_match_and_the_full_one_after_a_weak_quick_pose(

@@ -117,21 +117,6 @@ def test_view_descriptors_match_a_landmark_by_its_most_similar_descriptor():
     assert view_layers(np.zeros(0, np.uint32), 4).shape == (0, 4)
 
 
-def test_excluded_landmarks_are_never_matched_and_their_queries_take_the_next():
-    # A query's best landmark excluded: it takes its second best, if that is
-    # similar enough; landmarks not excluded keep their matches.
-    e = np.eye(4, dtype=np.float32)
-    lm = unit(np.array([[1, 0, 0, 0], [0.9, 0.4, 0, 0], [0, 0, 1, 0]], np.float32))
-    q = e[[0, 2, 3]]  # near landmark 0 (then 1), at landmark 2, like nothing
-    m = match_descriptors(q, lm, min_similarity=0.5)
-    assert (m.query.tolist(), m.landmark.tolist()) == ([0, 1], [0, 2])
-    m = match_descriptors(q, lm, min_similarity=0.5, excluded=np.array([0]))
-    assert (m.query.tolist(), m.landmark.tolist()) == ([0, 1], [1, 2])
-    assert m.similarity[0] == pytest.approx(lm[1, 0])
-    m = match_descriptors(q, lm, min_similarity=0.95, excluded=np.array([0, 2]))
-    assert m.query.size == 0  # the next best is not similar enough; 2 is gone
-
-
 @pytest.mark.parametrize("mutual", [False, True])
 def test_chunked_and_pooled_matching_equals_the_whole_matrix(monkeypatch, mutual):
     # The rule on one similarity matrix, written out; chunks of 7 rows, in a pool

@@ -409,8 +409,9 @@ def assess(
     measured unit gravity in camera axes, for the gravity rule (needs ``keyframes``
     with a ``down``). ``rivals``: given pose A's inlier landmark ids, more
     (points2d, landmark_ids) matches on which the second hypothesis runs too
-    (the Localizer's ``rival_search="map"``: every keypoint matched to the whole
-    map but A's inliers); asked for only when the floor holds.
+    (the Localizer's ``rival_search="map"``: every keypoint matched to the
+    look-alikes of A's inliers anywhere in the map); asked for only when the floor
+    holds.
     """
     cfg = config
     n_match = len(points2d)
@@ -499,7 +500,7 @@ def assess(
         where, k, d = (
             ("", second, gap)
             if second >= enough
-            else (" matched over the whole map", rival, rival_gap)
+            else (" among the map-wide rivals", rival, rival_gap)
         )
         reason = (
             f"ambiguous: a second pose {d:.2f} m away{where} has {k:.0f} inliers "

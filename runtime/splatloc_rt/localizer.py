@@ -69,6 +69,14 @@ became 194 guided, confidence 0.98; in full 160 inliers, 0.2 cm)."""
 WIDE_TOP_K: int = 20
 """Default ``LocalizerOptions.wide_top_k``: keyframes the wide try retrieves."""
 
+LOOKALIKES: int = 8
+"""Per landmark, the most similar other landmarks the rival search
+(``rival_search="map"``) keeps in its table. Room seed 7's viewpoint split, in a
+probe: 8 kept 4 of the 5 wrong poses a search over every landmark flags, and no
+right one, with a median 600 landmarks per pose instead of 5000; the search over
+every landmark turned 9 wrong poses right on two scenes (the shortlist 5) but
+cost 84 instead of 21 ms (README, "Held-out scenes")."""
+
 STRETCH: float = math.sqrt(2.0)
 """The default warps' one-axis stretch: ASIFT's tilt step (a floor seen at 45 deg
 instead of frontally is foreshortened by this much)."""
@@ -83,6 +91,11 @@ must-reject 0 of 350 both; stages after extraction on the room test 47 -> 26 ms
 (README, "Decisions"). XFeat edge map (its two options): room test 149 / 1
 against 150 / 0, two quick poses 3 and 9 cm off that guided re-matching held (first
 inliers 83 and 72, inside the range of right ones), so off by default."""
+
+RIVAL_SEARCH: dict[str, str] = {"xfeat": "candidates"}
+"""Default ``LocalizerOptions.rival_search`` per extractor network (the map's
+``model_name``); "map" for the others. XFeat's edge configuration is not measured
+with the look-alike search (its latency budget, its own confidence weights)."""
 
 RATIO_TEST = {"xfeat": 0.9}
 """Default Lowe ratio per extractor network (the map's ``model_name``); 1.0 (off)
@@ -207,17 +220,18 @@ class LocalizerOptions:
     """A pose far from the first with this share of its inliers (RANSAC on the
     matches the first does not explain) flags the frame ambiguous and rejects it
     (> 1 disables the test)."""
-    rival_search: str = "candidates"
+    rival_search: str | None = None
     """Where that second pose is looked for: ``"candidates"``, the first-round
     matches to the retrieved keyframes' landmarks; ``"map"``, also every keypoint
-    matched to the whole map but the first pose's inlier landmarks (a period of
-    a tiled wall the retrieved keyframes do not show as a second copy). A
-    rejected first attempt goes on to the retries (``wide_top_k``, the warps):
-    on room seed 7's viewpoint split 6 of 32 wrong poses became right and no
-    right one changed (apartment seed 8: 3 of 5). Off by default for its cost:
-    one more match, over the whole map and its view descriptors, per pose that
-    passes the floor, 206 -> 286 ms median per frame on the room map (README,
-    "Held-out scenes")."""
+    matched to the look-alikes of the first pose's inliers anywhere in the map
+    (:data:`LOOKALIKES` each, the inliers left out): the copy of a tiled wall
+    that every keypoint's nearest landmark missed. A rejected attempt goes on to
+    the retries (``wide_top_k``, the warps). None: the map's extractor's default
+    (:data:`RIVAL_SEARCH`). ALIKED maps, against "candidates": room seed 7's
+    viewpoint split 103 / 32 -> 107 / 28 right / wrong, apartment seed 8's 182 / 5
+    -> 183 / 4, room seeds 5 and 0 unchanged frame for frame; 198 -> 215 ms
+    median per frame on the room map and 0.3 s more to create the Localizer
+    (README, "Held-out scenes")."""
     max_gravity_deg: float = AcceptConfig.max_gravity_deg
     """With a measured ``gravity`` passed to ``localize``, the largest angle between
     it and the pose's gravity (the map's down seen from the pose) accepted."""
@@ -318,10 +332,10 @@ class LocalizerOptions:
                 "LocalizerOptions.ambiguity_ratio must be a finite number > 0 "
                 "(> 1 disables the second-hypothesis test)"
             )
-        if self.rival_search not in ("candidates", "map"):
+        if self.rival_search not in (None, "candidates", "map"):
             raise ValueError(
-                "LocalizerOptions.rival_search must be 'candidates' or 'map', got "
-                f"{self.rival_search!r}"
+                "LocalizerOptions.rival_search must be 'candidates', 'map' or None "
+                f"(the extractor's default), got {self.rival_search!r}"
             )
         if not (math.isfinite(self.max_gravity_deg) and self.max_gravity_deg > 0):
             raise ValueError(
@@ -419,6 +433,7 @@ the first's inliers, make the frame ambiguous. The recall bar, tighter than the
 second-hypothesis test's 0.5 m / 10 deg (:mod:`.accept`): both poses passed every
 rule already, so any disagreement beyond the error users accept is a twin."""
 _ZOOM_SLACK = 4.0 / 3.0
+_LOOKALIKE_ROWS = 256  # rows of the look-alike table computed at a time
 """A pose from a query zoomed out by s must be within (4/3) s of its inliers'
 keyframe distance: at least 1.5x closer for s = 0.5, where the unwarped query's
 own half-resolution level stops reaching."""
@@ -636,6 +651,8 @@ class Localizer:
                 if opt.quick_keypoints is None
                 else opt.quick_keypoints
             ),
+            rival_search=opt.rival_search
+            or RIVAL_SEARCH.get(map_file.extractor.model_name, "map"),
         )
         cv2.setNumThreads(self.options.threads)
         # the first match's chunks of query rows run on these (match_descriptors)
@@ -708,6 +725,9 @@ class Localizer:
         self._last_ts: float | None = None
         self._closed = False
         self._kf_distance: np.ndarray | None = None
+        self._lookalike: np.ndarray | None = None
+        if o.rival_search == "map":  # at start-up, not on the first frame
+            self._lookalikes()
 
     @classmethod
     def from_file(
@@ -1242,21 +1262,43 @@ class Localizer:
         return m.query[order], m.landmark[order]
 
     def _map_rivals(self, t: _Try, inliers: np.ndarray):
-        """(pixels, landmark ids): the try's keypoints matched to the whole map
-        but pose A's ``inliers``, most similar first (``rival_search="map"``):
-        where a copy of what A explains shows when the retrieved keyframes held
-        one copy only. Descriptors are read for this call and not kept."""
-        every = np.arange(len(self._xyz))
+        """(pixels, landmark ids): the try's keypoints matched to the look-alikes
+        of pose A's ``inliers`` (:meth:`_lookalikes`) but those inliers, most
+        similar first (``rival_search="map"``): where the copy of a tiled wall
+        shows that every keypoint's nearest landmark missed."""
+        table = self._lookalikes()
+        short = np.setdiff1d(np.unique(table[inliers]), inliers)
         m = match_descriptors(
             t.desc,
-            self._descriptors(every),
+            self._descriptors(short),
             min_similarity=self.options.min_similarity,
-            views=self._descriptors.views(every),
-            excluded=inliers,
+            views=self._descriptors.views(short),
             pool=self._pool,
         )
         order = np.argsort(-m.similarity, kind="stable")
-        return t.kp[m.query[order]], m.landmark[order]
+        return t.kp[m.query[order]], short[m.landmark[order]]
+
+    def _lookalikes(self) -> np.ndarray:
+        """(N, LOOKALIKES) int32: per landmark, the landmarks most similar to its
+        fused descriptor (the largest over their view layers), itself left out;
+        computed once, when the Localizer is created (5000 landmarks: 160 kB,
+        about 13 G multiply-adds in row chunks of bounded scratch memory, 0.34 s
+        on 2 cores)."""
+        if self._lookalike is None:
+            every = np.arange(len(self._xyz))
+            base = self._descriptors(every)
+            layers = [base, *self._descriptors.views(every)]
+            k = max(0, min(LOOKALIKES, len(every) - 1))
+            out = np.zeros((len(every), k), np.int32)
+            for a in range(0, len(every) if k else 0, _LOOKALIKE_ROWS):
+                rows = base[a : a + _LOOKALIKE_ROWS]
+                sim = rows @ layers[0].T
+                for v in layers[1:]:
+                    np.maximum(sim, rows @ v.T, out=sim)
+                sim[np.arange(len(rows)), every[a : a + len(rows)]] = -np.inf
+                out[a : a + len(rows)] = np.argpartition(-sim, k - 1, axis=1)[:, :k]
+            self._lookalike = out
+        return self._lookalike
 
     def _first_pose(self, t: _Try, qi, li, lean: bool = False) -> PnPResult:
         """RANSAC PnP on first-round matches, lean (no USAC local optimisation)

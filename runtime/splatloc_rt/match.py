@@ -51,7 +51,6 @@ def match_descriptors(
     ratio: float = RATIO,
     min_similarity: float = 0.0,
     views: list[np.ndarray] | tuple[np.ndarray, ...] = (),
-    excluded: np.ndarray | None = None,
     pool: Executor | None = None,
 ) -> Matches:
     """Match unit descriptors query (M, D) to landmarks (N, D).
@@ -61,10 +60,7 @@ def match_descriptors(
     A pair (i, j) is kept when j is i's nearest landmark, (if ``mutual``) i is j's
     nearest query, the cosine similarity is >= ``min_similarity`` and the distance
     ratio to i's second nearest landmark is < ``ratio`` (distances on the unit sphere,
-    sqrt(2 - 2 cos); ratio >= 1 disables the test). ``excluded``: landmark rows
-    no query may match (a query whose best landmark is excluded takes the next;
-    the second-hypothesis test's search for a rival of pose A leaves A's
-    inliers out).
+    sqrt(2 - 2 cos); ratio >= 1 disables the test).
 
     The query rows go in chunks of :data:`CHUNK_ROWS` (bounded scratch memory);
     ``pool`` (the localizer's, a thread per core) runs the chunks in parallel: the
@@ -84,13 +80,12 @@ def match_descriptors(
         none = np.zeros(0, np.float32)
         return Matches(empty, empty, none, none)
     layers = [lm, *_layers(views, lm.shape)]
-    out = None if excluded is None else np.asarray(excluded, np.int64)
     starts = np.append(np.arange(0, len(q), CHUNK_ROWS), len(q))
     rows = [q[a:b] for a, b in itertools.pairwise(starts)]
     if pool is not None and len(rows) > 1:
-        parts = list(pool.map(lambda r: _nearest(r, layers, mutual, out), rows))
+        parts = list(pool.map(lambda r: _nearest(r, layers, mutual), rows))
     else:
-        parts = [_nearest(r, layers, mutual, out) for r in rows]
+        parts = [_nearest(r, layers, mutual) for r in rows]
     nn, best, second = (np.concatenate([p[k] for p in parts]) for k in range(3))
     keep = best >= min_similarity
     if mutual:
@@ -109,23 +104,15 @@ def match_descriptors(
     return Matches(qi, nn[qi].astype(np.int64), best[qi], best[qi] - second[qi])
 
 
-def _nearest(
-    q: np.ndarray,
-    layers: list[np.ndarray],
-    columns: bool,
-    excluded: np.ndarray | None = None,
-) -> tuple:
+def _nearest(q: np.ndarray, layers: list[np.ndarray], columns: bool) -> tuple:
     """For a chunk of query rows: (nearest landmark, its similarity, the second
     best similarity, and with ``columns`` (each landmark's best similarity, the row
-    holding it) for the mutual check), the similarity the largest over layers;
-    ``excluded`` landmark columns count as -inf."""
+    holding it) for the mutual check), the similarity the largest over layers."""
     sim = q @ layers[0].T
     if len(layers) > 1:  # one scratch product for every layer
         product = np.empty_like(sim)
         for v in layers[1:]:
             np.maximum(sim, np.matmul(q, v.T, out=product), out=sim)
-    if excluded is not None and len(excluded):
-        sim[:, excluded] = -np.inf
     rows = np.arange(len(q))
     nn = np.argmax(sim, axis=1)
     best = sim[rows, nn]
