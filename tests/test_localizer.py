@@ -148,13 +148,18 @@ def test_quick_first_match_and_the_full_one_after_a_weak_quick_pose(
 
     monkeypatch.setattr(localizer, "match_descriptors", spy)
     monkeypatch.setattr(localizer, "estimate_pose", pnp_spy)
-    with Localizer.from_file(e2e_map, LocalizerOptions(quick_keypoints=0)) as loc:
+    # the cascade alone: the map-wide rival search would add its own match
+    alone = {"rival_search": "candidates"}
+    with Localizer.from_file(
+        e2e_map, LocalizerOptions(quick_keypoints=0, **alone)
+    ) as loc:
         full = loc.localize(f.rgb, f.camera)
     ((n, layers),) = calls
     assert full.success and n == full.num_keypoints > 200 and pnps == [True]
     calls.clear()
     pnps.clear()
-    with Localizer.from_file(e2e_map, LocalizerOptions(quick_keypoints=200)) as loc:
+    opts = LocalizerOptions(quick_keypoints=200, **alone)
+    with Localizer.from_file(e2e_map, opts) as loc:
         quick = loc.localize(f.rgb, f.camera)
         assert calls == [(200, 0)] and quick.success and quick.quick
         assert pnps == [False]
