@@ -293,6 +293,7 @@ def test_memory_report_components(loc):
     assert rep["map.extractor"] > 100_000
     assert rep["process_resident"] > rep["map.extractor"]
     assert rep["landmark_positions"] == loc._xyz.nbytes
+    assert rep["lookalike_table"] == loc._lookalikes().nbytes > 0  # rival_search map
     # extractor_session is measured in a fresh process: test_runtime_never_loads_torch
 
 

@@ -947,6 +947,8 @@ class Localizer:
         rep.update(self._session_bytes)
         rep["landmark_positions"] = self._xyz.nbytes
         rep["descriptor_cache"] = self._descriptors.cache_bytes
+        table = self._lookalike
+        rep["lookalike_table"] = 0 if table is None else table.nbytes
         rep["process_resident"] = resident_bytes()
         return rep
 
