@@ -51,7 +51,7 @@ from .extract import Extractor, Features, check_rgb
 from .geometry import camera_center, matrix_to_quat_wxyz, pose_error
 from .graph_check import check_decoder
 from .mapfile import MapFile
-from .match import MUTUAL, RATIO, match_descriptors, match_guided
+from .match import MUTUAL, RATIO, layered_similarity, match_descriptors, match_guided
 from .memory import release_free_heap, resident_bytes
 from .pnp import PnPOptions, PnPResult, estimate_pose, refine_pose
 from .retrieval import rank, vlad
@@ -1294,9 +1294,7 @@ class Localizer:
             out = np.zeros((len(every), k), np.int32)
             for a in range(0, len(every) if k else 0, _LOOKALIKE_ROWS):
                 rows = base[a : a + _LOOKALIKE_ROWS]
-                sim = rows @ layers[0].T
-                for v in layers[1:]:
-                    np.maximum(sim, rows @ v.T, out=sim)
+                sim = layered_similarity(rows, layers)
                 sim[np.arange(len(rows)), every[a : a + len(rows)]] = -np.inf
                 out[a : a + len(rows)] = np.argpartition(-sim, k - 1, axis=1)[:, :k]
             self._lookalike = out

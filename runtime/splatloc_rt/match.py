@@ -108,11 +108,7 @@ def _nearest(q: np.ndarray, layers: list[np.ndarray], columns: bool) -> tuple:
     """For a chunk of query rows: (nearest landmark, its similarity, the second
     best similarity, and with ``columns`` (each landmark's best similarity, the row
     holding it) for the mutual check), the similarity the largest over layers."""
-    sim = q @ layers[0].T
-    if len(layers) > 1:  # one scratch product for every layer
-        product = np.empty_like(sim)
-        for v in layers[1:]:
-            np.maximum(sim, np.matmul(q, v.T, out=product), out=sim)
+    sim = layered_similarity(q, layers)
     rows = np.arange(len(q))
     nn = np.argmax(sim, axis=1)
     best = sim[rows, nn]
@@ -125,6 +121,18 @@ def _nearest(q: np.ndarray, layers: list[np.ndarray], columns: bool) -> tuple:
         sim[rows, nn] = -np.inf  # the matrix is ours: no copy for the second best
         second = sim.max(axis=1)
     return nn, best, second, cols
+
+
+def layered_similarity(q: np.ndarray, layers: list[np.ndarray]) -> np.ndarray:
+    """(len(q), N) cosine similarity of each query row to each landmark, the largest
+    over the landmark's descriptor ``layers`` (fused, then view layers), with one
+    scratch product for every layer."""
+    sim = q @ layers[0].T
+    if len(layers) > 1:
+        product = np.empty_like(sim)
+        for v in layers[1:]:
+            np.maximum(sim, np.matmul(q, v.T, out=product), out=sim)
+    return sim
 
 
 def _layers(views, shape: tuple[int, ...]) -> list[np.ndarray]:
