@@ -1,6 +1,8 @@
 """Acceptance rules on hand-made correspondences (splatloc_rt.accept), the rejection
 evaluation's arithmetic (splatloc_eval.rejection), and must-reject frames end to end."""
 
+import sys
+
 import numpy as np
 import pytest
 
@@ -246,6 +248,22 @@ def test_clopper_pearson_matches_the_rule_of_three():
     assert hi < 0.0125
     lo, hi = clopper_pearson(5, 36)
     assert lo < 5 / 36 < hi
+
+
+def test_clopper_pearson_equals_the_beta_quantiles_without_scipy(monkeypatch):
+    from scipy.stats import beta
+
+    cases = [(k, n) for n in (1, 7, 36, 350, 2000) for k in sorted({0, 1, n // 3, n})]
+    want = [
+        (0.0 if k == 0 else beta.ppf(0.025, k, n - k + 1),
+         1.0 if k == n else beta.ppf(0.975, k + 1, n - k))
+        for k, n in cases
+    ]  # fmt: skip
+    monkeypatch.setitem(sys.modules, "scipy", None)  # the [eval] install has none
+    monkeypatch.setitem(sys.modules, "scipy.stats", None)
+    got = [clopper_pearson(k, n) for k, n in cases]
+    assert np.allclose(got, want, rtol=0, atol=1e-10), (cases, got, want)
+    assert all(np.isnan(clopper_pearson(0, 0)))
 
 
 def test_perturbations_are_what_they_say():

@@ -148,14 +148,36 @@ def evaluate_must_reject(
     return out
 
 
-def clopper_pearson(k: int, n: int, alpha: float = 0.05) -> tuple[float, float]:
-    """Exact two-sided (1 - alpha) interval of a binomial rate k / n."""
-    from scipy.stats import beta
+def _binomial_tail(k: int, n: int, p: float) -> float:
+    """P(X >= k) for X ~ Binomial(n, p), summed in log space (no scipy: the [eval]
+    install has none)."""
+    i = np.arange(k, n + 1)
+    logfact = np.concatenate([[0.0], np.cumsum(np.log(np.arange(1, n + 1)))])
+    logc = logfact[n] - logfact[i] - logfact[n - i]
+    with np.errstate(divide="ignore"):
+        t = logc + i * np.log(p) + (n - i) * np.log1p(-p)
+    m = t.max()
+    return float(np.exp(m) * np.exp(t - m).sum()) if np.isfinite(m) else 0.0
 
+
+def _solve_increasing(f, target: float) -> float:
+    """The p in (0, 1) with f(p) = target for an increasing f (bisection to 1e-15)."""
+    lo, hi = 0.0, 1.0
+    for _ in range(52):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if f(mid) < target else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def clopper_pearson(k: int, n: int, alpha: float = 0.05) -> tuple[float, float]:
+    """Exact two-sided (1 - alpha) interval of a binomial rate k / n: the p whose
+    upper tail P(X >= k) is alpha / 2 and the p whose lower tail P(X <= k) is."""
     if n == 0:
         return float("nan"), float("nan")
-    lo = 0.0 if k == 0 else float(beta.ppf(alpha / 2, k, n - k + 1))
-    hi = 1.0 if k == n else float(beta.ppf(1 - alpha / 2, k + 1, n - k))
+    lo = 0.0 if k == 0 else _solve_increasing(lambda p: _binomial_tail(k, n, p), alpha / 2)
+    hi = 1.0 if k == n else _solve_increasing(
+        lambda p: _binomial_tail(k + 1, n, p), 1 - alpha / 2
+    )  # P(X <= k) = 1 - P(X >= k + 1) falls to alpha / 2
     return lo, hi
 
 
