@@ -174,10 +174,11 @@ def clopper_pearson(k: int, n: int, alpha: float = 0.05) -> tuple[float, float]:
     upper tail P(X >= k) is alpha / 2 and the p whose lower tail P(X <= k) is."""
     if n == 0:
         return float("nan"), float("nan")
-    lo = 0.0 if k == 0 else _solve_increasing(lambda p: _binomial_tail(k, n, p), alpha / 2)
-    hi = 1.0 if k == n else _solve_increasing(
-        lambda p: _binomial_tail(k + 1, n, p), 1 - alpha / 2
-    )  # P(X <= k) = 1 - P(X >= k + 1) falls to alpha / 2
+    lo, hi = 0.0, 1.0
+    if k > 0:
+        lo = _solve_increasing(lambda p: _binomial_tail(k, n, p), alpha / 2)
+    if k < n:  # P(X <= k) = 1 - P(X >= k + 1) falls to alpha / 2
+        hi = _solve_increasing(lambda p: _binomial_tail(k + 1, n, p), 1 - alpha / 2)
     return lo, hi
 
 
