@@ -1,6 +1,7 @@
 """Acceptance rules on hand-made correspondences (splatloc_rt.accept), the rejection
 evaluation's arithmetic (splatloc_eval.rejection), and must-reject frames end to end."""
 
+import json
 import sys
 
 import numpy as np
@@ -10,15 +11,18 @@ from splatloc_eval.evaluate import SimulatedImu
 from splatloc_eval.rejection import (
     KINDS,
     OTHER,
+    SIGNS,
     choose_weights,
     clopper_pearson,
     evaluate_must_reject,
     fit_weights,
+    held_out_counts,
     must_reject_items,
     perturb,
     rejection_summary,
     wrong_accepts,
 )
+from splatloc_eval.rejection import main as rejection_main
 from splatloc_rt.accept import (
     FEATURES,
     AcceptConfig,
@@ -526,3 +530,61 @@ def test_the_simulated_imu_tilts_the_true_gravity_by_its_noise():
     for bad in (-1.0, 90.0, np.nan):
         with pytest.raises(ValueError, match="IMU noise"):
             SimulatedImu(bad)
+
+
+def test_a_monotone_fit_never_lets_more_inliers_lower_the_confidence():
+    rng = np.random.default_rng(2)
+
+    def rec(good: bool) -> dict:
+        ev = dict.fromkeys(FEATURES, 0.0)
+        ev["coverage"] = float(rng.normal(0.6 if good else 0.4, 0.1))
+        # right poses here have slightly fewer inliers at the same coverage: an
+        # unbounded fit gives log_inliers a negative weight
+        ev["log_inliers"] = (
+            4 * ev["coverage"] - (0.4 if good else 0) + rng.normal(0, 0.1)
+        )
+        return {"has_hypothesis": True, "evidence": ev,
+                "h_t_err_m": 0.001 if good else 1.0, "h_r_err_deg": 0.1}  # fmt: skip
+
+    pos = [rec(True) for _ in range(200)] + [rec(False) for _ in range(50)]
+    neg = [rec(False) for _ in range(100)]
+    i = 1 + FEATURES.index("log_inliers")
+    assert fit_weights(pos, neg, monotone=False)[i] < -0.5
+    w = fit_weights(pos, neg)
+    assert w[i] == 0.0 and w[1 + FEATURES.index("coverage")] > 1.0
+    # pinned at 0, the rest is the optimum without it (the active set's answer)
+    assert w == fit_weights(pos, neg, drop=("log_inliers",))
+    for f, s in SIGNS.items():
+        assert s * w[1 + FEATURES.index(f)] >= 0, f
+
+
+def test_leaving_a_scene_out_shows_the_wrong_poses_only_it_has(tmp_path, capsys):
+    rng = np.random.default_rng(3)
+
+    def rec(good: bool, coverage: float) -> dict:
+        ev = {f: float(rng.normal(0, 0.1)) for f in FEATURES}
+        ev["coverage"] = float(rng.normal(coverage, 0.05))
+        return {"has_hypothesis": True, "evidence": ev, "ambiguous": False,
+                "h_t_err_m": 0.001 if good else 1.0, "h_r_err_deg": 0.1,
+                "num_inliers": 100, "num_matches": 200,
+                "reprojection_error_px": 1.0, "success": True}  # fmt: skip
+
+    plain = [[rec(True, 0.6) for _ in range(60)] + [rec(False, 0.1) for _ in range(20)]
+             for _ in range(2)]  # fmt: skip
+    # only the third scene has wrong poses that look right (a repeated wall)
+    odd = [rec(True, 0.6) for _ in range(60)] + [rec(False, 0.55) for _ in range(10)]
+    runs = [(fr, []) for fr in (*plain, odd)]
+    opts = LocalizerOptions()
+    counts = held_out_counts(runs, opts)
+    assert [c[2] for c in counts[:2]] == [0, 0] and counts[2][2] > 0
+    w = choose_weights([r for fr, _ in runs for r in fr], [], opts)[1]
+    assert wrong_accepts(odd, w, opts)[1] == 0  # in sample it rejects them
+    dirs = []
+    for i, (fr, _) in enumerate(runs):
+        (d := tmp_path / f"run{i}").mkdir()
+        (d / "frames.jsonl").write_text("".join(json.dumps(r) + "\n" for r in fr))
+        dirs.append(str(d))
+    assert rejection_main(["fit", *dirs, "--held-out"]) == 0
+    out = capsys.readouterr().out
+    assert f"run2: cost {counts[2][0]:g}x; of 70 frames {counts[2][1]} right, " \
+        f"{counts[2][2]} wrong accepted" in out  # fmt: skip

@@ -415,12 +415,44 @@ def _design(recs: list[dict]) -> np.ndarray:
     return np.array([[r["evidence"][f] for f in FEATURES] for r in recs], float)
 
 
+SIGNS: dict[str, int] = {
+    "log_inliers": 1,
+    "inlier_ratio": 1,
+    "coverage": 1,
+    "second_ratio": -1,
+    "keyframe_agreement": 1,
+    "predicted_recall": 1,
+    "retrieval_agrees": 1,
+    "reprojection": -1,
+}
+"""The direction in which each feature may move the confidence (``fit_weights(...,
+monotone=True)``): more inliers, a higher ratio, wider coverage or agreement never
+lower it; a stronger second pose or larger residuals never raise it."""
+
+
+def _newton(X, y, sw, pen, free) -> np.ndarray:
+    """Weighted, L2-penalised logistic weights over the ``free`` columns (the others
+    0), by Newton's method."""
+    w = np.zeros(X.shape[1])
+    Xf = X[:, free]
+    for _ in range(50):
+        p = 1 / (1 + np.exp(-np.clip(X @ w, -50, 50)))
+        g = Xf.T @ (sw * (p - y)) + pen[free] * w[free]
+        H = (Xf * (sw * p * (1 - p))[:, None]).T @ Xf + np.diag(pen[free] + 1e-9)
+        step = np.linalg.solve(H, g)
+        w[free] -= step
+        if np.abs(step).max() < 1e-8:
+            break
+    return w
+
+
 def fit_weights(
     positives_pool: list[dict],
     negatives: list[dict],
     l2: float = 0.1,
     negative_weight: float = 1.0,
     drop: tuple[str, ...] = (),
+    monotone: bool = True,
 ) -> tuple[float, ...]:
     """Logistic (Platt) weights, intercept first: label 1 when the hypothesis is
     within 5 cm / 5 deg. ``positives_pool``: records with ground truth (both labels
@@ -428,7 +460,11 @@ def fit_weights(
     frame's hypothesis is right about its source frame). Only records with a
     hypothesis take part; a wrong one counts ``negative_weight`` times (a wrong pose
     is worse than none). ``drop``: :data:`FEATURES` left out of the model (weight
-    0). Newton's method with an L2 penalty on the weights."""
+    0). ``monotone``: each weight keeps the sign :data:`SIGNS` gives it or is 0 (an
+    active set: the most contrary weight is pinned at 0 and the fit repeated, a
+    pinned one freed when the loss would fall by moving it its own way); unbounded,
+    one room's fit gave more inliers a negative weight. Newton's method with an L2
+    penalty on the weights."""
     unknown = sorted(set(drop) - set(FEATURES))
     if unknown:
         raise ValueError(f"cannot drop {unknown}: the features are {list(FEATURES)}")
@@ -441,17 +477,22 @@ def fit_weights(
     X[:, 1:] *= [f not in drop for f in FEATURES]  # a zero column fits weight 0
     y = np.array(y)
     sw = np.where(y > 0, 1.0, float(negative_weight))
-    w = np.zeros(X.shape[1])
     pen = np.full(X.shape[1], l2)
     pen[0] = 0.0
-    for _ in range(50):
-        p = 1 / (1 + np.exp(-np.clip(X @ w, -50, 50)))
-        g = X.T @ (sw * (p - y)) + pen * w
-        H = (X * (sw * p * (1 - p))[:, None]).T @ X + np.diag(pen + 1e-9)
-        step = np.linalg.solve(H, g)
-        w -= step
-        if np.abs(step).max() < 1e-8:
-            break
+    sign = np.array([0] + [SIGNS[f] * monotone * (f not in drop) for f in FEATURES])
+    free = np.ones(X.shape[1], bool)
+    w = _newton(X, y, sw, pen, free)
+    for _ in range(4 * len(FEATURES)):  # active set; each pass pins or frees one
+        contrary = np.where(free, sign * w, 0.0)
+        if contrary.min() < -1e-9:
+            free[np.argmin(contrary)] = False
+        else:
+            p = 1 / (1 + np.exp(-np.clip(X @ w, -50, 50)))
+            gain = np.where(free, 0.0, -sign * (X.T @ (sw * (p - y))))
+            if gain.max() <= 1e-6:
+                break
+            free[np.argmax(gain)] = True
+        w = _newton(X, y, sw, pen, free)
     return tuple(float(round(v, 3)) for v in w)
 
 
@@ -468,17 +509,39 @@ def wrong_accepts(records: list[dict], weights, opts) -> tuple[int, int]:
 
 
 def choose_weights(
-    pos: list[dict], neg: list[dict], opts, drop: tuple[str, ...] = ()
+    pos: list[dict],
+    neg: list[dict],
+    opts,
+    drop: tuple[str, ...] = (),
+    monotone: bool = True,
 ) -> tuple[float, tuple[float, ...]]:
     """The weights of the first cost in :data:`NEGATIVE_WEIGHTS` that accepts no
     wrong hypothesis of the calibration data itself at ``opts.min_confidence`` (a
     cost-1 fit of an XFeat map accepted far views 5-25 cm off); the last if none
-    does; ``drop`` as in :func:`fit_weights`. Returns (cost, weights)."""
+    does; ``drop``, ``monotone`` as in :func:`fit_weights`. Returns (cost,
+    weights)."""
     for cost in NEGATIVE_WEIGHTS:
-        w = fit_weights(pos, neg, negative_weight=cost, drop=drop)
+        w = fit_weights(pos, neg, negative_weight=cost, drop=drop, monotone=monotone)
         if wrong_accepts(pos + neg, w, opts)[1] == 0:
             break
     return cost, w
+
+
+def held_out_counts(
+    runs: list[tuple[list[dict], list[dict]]], opts, **fit_kw
+) -> list[tuple[float, int, int, int, int]]:
+    """Leave one run out: for each (frames, must-reject records) run, the weights
+    :func:`choose_weights` fits on all the others, and what they accept on it:
+    (cost, right, wrong of its frames, wrong of its must-reject records, their
+    number)."""
+    out = []
+    for i, (fr, rj) in enumerate(runs):
+        pos = [r for j, (f, _) in enumerate(runs) if j != i for r in f]
+        neg = [r for j, (_, x) in enumerate(runs) if j != i for r in x]
+        cost, w = choose_weights(pos, neg, opts, **fit_kw)
+        right, wrong = wrong_accepts(fr, w, opts)
+        out.append((cost, right, wrong, wrong_accepts(rj, w, opts)[1], len(rj)))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -499,6 +562,18 @@ def main(argv: list[str] | None = None) -> int:
         help="leave this evidence out of the model (weight 0; repeatable); the "
         "ALIKED weights drop retrieval_agrees (README, Rejection)",
     )
+    f.add_argument(
+        "--free-signs",
+        action="store_true",
+        help="let a weight take the sign the data give it (SIGNS unenforced; how "
+        "the XFeat weights were fitted)",
+    )
+    f.add_argument(
+        "--held-out",
+        action="store_true",
+        help="also fit on all runs but one and count what those weights accept on "
+        "it, for each run (leave one scene out)",
+    )
     t = sub.add_parser("table", help="legacy vs new rule per run")
     t.add_argument("runs", nargs="+", type=Path)
     g = sub.add_parser("plot", help="curve of each run into one PNG")
@@ -509,18 +584,27 @@ def main(argv: list[str] | None = None) -> int:
 
     opts = LocalizerOptions()
     if a.cmd == "fit":
-        pos, neg = [], []
-        for r in a.runs:
-            fr, rj = load_run(r)
-            pos += fr
-            neg += rj
-        cost, w = choose_weights(pos, neg, opts, drop=tuple(a.drop))
+        runs = [load_run(r) for r in a.runs]
+        pos = [r for fr, _ in runs for r in fr]
+        neg = [r for _, rj in runs for r in rj]
+        kw = {"drop": tuple(a.drop), "monotone": not a.free_signs}
+        cost, w = choose_weights(pos, neg, opts, **kw)
         right, wrong = wrong_accepts(pos + neg, w, opts)
         print(
             f"weights (intercept, {', '.join(FEATURES)}), wrong hypotheses weighted "
             f"{cost:g}x; in sample at min_confidence {opts.min_confidence}: {right} "
             f"right, {wrong} wrong accepted:\n{w}"
         )
+        if a.held_out:
+            print("each run with the weights fitted on the others:")
+            counts = held_out_counts(runs, opts, **kw)
+            for r, (fr, _), (c, ok, bad, rbad, n) in zip(
+                a.runs, runs, counts, strict=True
+            ):
+                print(
+                    f"  {r}: cost {c:g}x; of {len(fr)} frames {ok} right, {bad} wrong "
+                    f"accepted; must-reject: {rbad} of {n} accepted wrong"
+                )
         return 0
     if a.cmd == "table":
         pooled = {"legacy": [0, 0], "new": [0, 0]}
