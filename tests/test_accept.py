@@ -3,6 +3,7 @@ evaluation's arithmetic (splatloc_eval.rejection), and must-reject frames end to
 
 import json
 import sys
+from functools import partial
 
 import numpy as np
 import pytest
@@ -354,16 +355,19 @@ def test_fit_weights_separates_labels():
         fit_weights(pos, neg, drop=("bogus",))
 
 
+def _hypothesis(rng, good: bool, coverage: float) -> dict:
+    """A recorded hypothesis past the floor, told apart by its coverage alone."""
+    ev = {f: float(rng.normal(0, 0.1)) for f in FEATURES}
+    ev["coverage"] = float(rng.normal(coverage, 0.05))
+    return {"has_hypothesis": True, "evidence": ev, "ambiguous": False,
+            "h_t_err_m": 0.001 if good else 1.0, "h_r_err_deg": 0.1,
+            "num_inliers": 100, "num_matches": 200,
+            "reprojection_error_px": 1.0, "success": True}  # fmt: skip
+
+
 def test_a_wrong_pose_costs_more_until_none_is_accepted():
     rng = np.random.default_rng(1)
-
-    def rec(good: bool, coverage: float) -> dict:
-        ev = {f: float(rng.normal(0, 0.1)) for f in FEATURES}
-        ev["coverage"] = float(rng.normal(coverage, 0.05))
-        return {"has_hypothesis": True, "evidence": ev, "ambiguous": False,
-                "h_t_err_m": 0.001 if good else 1.0, "h_r_err_deg": 0.1,
-                "num_inliers": 100, "num_matches": 200,
-                "reprojection_error_px": 1.0, "success": True}  # fmt: skip
+    rec = partial(_hypothesis, rng)
 
     right = [rec(True, 0.6) for _ in range(100)]
     # wrong poses that look almost right (far views a few cm off): a cost-1 fit
@@ -559,15 +563,7 @@ def test_a_monotone_fit_never_lets_more_inliers_lower_the_confidence():
 
 
 def test_leaving_a_scene_out_shows_the_wrong_poses_only_it_has(tmp_path, capsys):
-    rng = np.random.default_rng(3)
-
-    def rec(good: bool, coverage: float) -> dict:
-        ev = {f: float(rng.normal(0, 0.1)) for f in FEATURES}
-        ev["coverage"] = float(rng.normal(coverage, 0.05))
-        return {"has_hypothesis": True, "evidence": ev, "ambiguous": False,
-                "h_t_err_m": 0.001 if good else 1.0, "h_r_err_deg": 0.1,
-                "num_inliers": 100, "num_matches": 200,
-                "reprojection_error_px": 1.0, "success": True}  # fmt: skip
+    rec = partial(_hypothesis, np.random.default_rng(3))
 
     plain = [[rec(True, 0.6) for _ in range(60)] + [rec(False, 0.1) for _ in range(20)]
              for _ in range(2)]  # fmt: skip
