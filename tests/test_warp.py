@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
+from splatloc_eval.evaluate import judged_fields
 from splatloc_rt.extract import Features
 from splatloc_rt.geometry import invert_pose, pose_error
 from splatloc_rt.localizer import Localizer, LocalizeResult, LocalizerOptions
@@ -136,6 +137,17 @@ def test_a_turned_query_localizes_through_the_retry(e2e_map, e2e_scene):
     assert dt < 0.02 and dr < 1.0, (dt, dr)
     # the retry ran a second extraction, and its time is in the frame's timings
     assert res.timings_ms["extract"] <= res.timings_ms["total"]
+    # every try is kept for the confidence's calibration, and the eval records it
+    # with its error against the ground truth
+    # (the wide retrieval, then the turn)
+    assert [r.query_warp for r in res.retries] == [(0, 1, 1), (-90, 1, 1)]
+    wide, retry = res.retries
+    assert not wide.success and retry.success
+    assert retry.inliers is None and retry.num_inliers == res.num_inliers
+    rec = judged_fields(res, invert_pose(cam_from_world))
+    tried = rec["retries"][1]
+    assert tried["query_warp"] == [-90.0, 1.0, 1.0] and tried["h_t_err_m"] < 0.02
+    assert tried["evidence"] == res.evidence and "retries" not in tried
     with Localizer.from_file(e2e_map, LocalizerOptions(query_warps=())) as loc:
         plain = loc.localize(img, cam)
     assert (
@@ -173,8 +185,15 @@ def test_failed_retries_are_reported_and_blank_frames_not_retried(e2e_map, e2e_s
     with Localizer.from_file(e2e_map) as loc:
         res = loc.localize(noise, cam)
         assert not res.success and ALL_REJECTED in res.reason
+        # one rejected result per try named in the reason, each with its warp
+        tried = res.reason.split("also rejected after ")[1].rstrip(")").split(", ")
+        assert len(res.retries) == len(tried) > 1
+        assert not any(r.success for r in res.retries)
+        turns = [r.query_warp[0] for r in res.retries if r.query_warp[1:] == (1, 1)]
+        assert {90.0, -90.0} <= set(turns), [r.query_warp for r in res.retries]
         blank = loc.localize(np.zeros_like(noise), cam)
         assert not blank.success and "also rejected" not in blank.reason
+        assert blank.retries == ()
     # a latency budget already spent stops the retries
     opts = LocalizerOptions(latency_budget_ms=1e-3)
     with Localizer.from_file(e2e_map, opts) as loc:

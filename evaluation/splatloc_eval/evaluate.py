@@ -154,6 +154,20 @@ def judged_fields(res, T_wc: np.ndarray | None) -> dict:
     if hyp is not None and T_wc is not None:
         dt, dr = pose_error(hyp, invert_pose(T_wc))
         out["h_t_err_m"], out["h_r_err_deg"] = float(dt), float(dr)
+    retries = getattr(res, "retries", ())
+    if retries:  # every try the confidence model judged, for its calibration
+        out["retries"] = [
+            {
+                "success": bool(r.success),
+                "reason": r.reason,
+                "query_warp": list(r.query_warp),
+                "num_matches": r.num_matches,
+                "num_inliers": r.num_inliers,
+                "reprojection_error_px": r.reprojection_error_px,
+                **judged_fields(r, T_wc),
+            }
+            for r in retries
+        ]
     return out
 
 

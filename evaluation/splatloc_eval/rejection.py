@@ -469,7 +469,7 @@ def fit_weights(
     if unknown:
         raise ValueError(f"cannot drop {unknown}: the features are {list(FEATURES)}")
     recs, y = [], []
-    for r in positives_pool + negatives:
+    for r in every_try(positives_pool + negatives):
         if r.get("has_hypothesis") and r.get("evidence"):
             recs.append(r)
             y.append(float(within(r["h_t_err_m"], r["h_r_err_deg"])))
@@ -500,12 +500,31 @@ NEGATIVE_WEIGHTS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
 """The costs of a wrong hypothesis :func:`choose_weights` tries, in order."""
 
 
+def every_try(records: list[dict]) -> list[dict]:
+    """The records and the retries each recorded (``splatloc-eval`` writes a
+    frame's ``retries`` when its first attempt was rejected): every hypothesis the
+    confidence model judged."""
+    return [t for r in records for t in (r, *r.get("retries", ()))]
+
+
 def wrong_accepts(records: list[dict], weights, opts) -> tuple[int, int]:
-    """(right, wrong) accepts of the recorded hypotheses under ``weights``: the
-    floor, not ambiguous, confidence >= ``opts.min_confidence``."""
-    a = _arrays(records, opts, weights)
-    acc = _accepted(a, opts.min_confidence)
-    return int((acc & a["correct"]).sum()), int((acc & ~a["correct"]).sum())
+    """(right, wrong) frames accepted under ``weights`` (the floor, not ambiguous,
+    confidence >= ``opts.min_confidence``): the first attempt's hypothesis when it
+    passes, else the passing retry with most inliers, as the Localizer picks. Not
+    replayed: the zoom check and the ambiguity between two accepted retries, which
+    reject some of those."""
+    right = wrong = 0
+    for r in records:
+        tries = [r, *r.get("retries", ())]
+        a = _arrays(tries, opts, weights)
+        ok = np.flatnonzero(_accepted(a, opts.min_confidence))
+        if len(ok):
+            pick = (
+                ok[0] if ok[0] == 0 else max(ok, key=lambda i: tries[i]["num_inliers"])
+            )
+            right += bool(a["correct"][pick])
+            wrong += not a["correct"][pick]
+    return right, wrong
 
 
 def choose_weights(
@@ -514,13 +533,14 @@ def choose_weights(
     opts,
     drop: tuple[str, ...] = (),
     monotone: bool = True,
+    costs: tuple[float, ...] = NEGATIVE_WEIGHTS,
 ) -> tuple[float, tuple[float, ...]]:
-    """The weights of the first cost in :data:`NEGATIVE_WEIGHTS` that accepts no
-    wrong hypothesis of the calibration data itself at ``opts.min_confidence`` (a
-    cost-1 fit of an XFeat map accepted far views 5-25 cm off); the last if none
-    does; ``drop``, ``monotone`` as in :func:`fit_weights`. Returns (cost,
-    weights)."""
-    for cost in NEGATIVE_WEIGHTS:
+    """The weights of the first of ``costs`` that accepts no wrong hypothesis of the
+    calibration data itself at ``opts.min_confidence`` (a cost-1 fit of an XFeat map
+    accepted far views 5-25 cm off); the last if none does; ``drop``, ``monotone``
+    as in :func:`fit_weights`. One cost (``fit --cost``) fits at that cost. Returns
+    (cost, weights)."""
+    for cost in costs:
         w = fit_weights(pos, neg, negative_weight=cost, drop=drop, monotone=monotone)
         if wrong_accepts(pos + neg, w, opts)[1] == 0:
             break
@@ -569,6 +589,14 @@ def main(argv: list[str] | None = None) -> int:
         "the XFeat weights were fitted)",
     )
     f.add_argument(
+        "--cost",
+        type=float,
+        help="weight every wrong hypothesis this many times (1: the confidence is a "
+        "calibrated probability; the ALIKED weights); default: the first of "
+        f"{', '.join(f'{c:g}' for c in NEGATIVE_WEIGHTS)} that accepts no wrong "
+        "hypothesis of the runs (the XFeat weights)",
+    )
+    f.add_argument(
         "--held-out",
         action="store_true",
         help="also fit on all runs but one and count what those weights accept on "
@@ -587,7 +615,13 @@ def main(argv: list[str] | None = None) -> int:
         runs = [load_run(r) for r in a.runs]
         pos = [r for fr, _ in runs for r in fr]
         neg = [r for _, rj in runs for r in rj]
-        kw = {"drop": tuple(a.drop), "monotone": not a.free_signs}
+        if a.cost is not None and not a.cost > 0:
+            p.error(f"--cost must be > 0, got {a.cost:g}")
+        kw = {
+            "drop": tuple(a.drop),
+            "monotone": not a.free_signs,
+            "costs": NEGATIVE_WEIGHTS if a.cost is None else (a.cost,),
+        }
         cost, w = choose_weights(pos, neg, opts, **kw)
         right, wrong = wrong_accepts(pos + neg, w, opts)
         print(

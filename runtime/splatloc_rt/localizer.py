@@ -387,10 +387,10 @@ class LocalizeResult:
     inliers: np.ndarray | None = field(default=None, repr=False)
     """(num_matches, 4) float32 rows (u, v, landmark id, inlier) for drawing."""
     query_warp: tuple[float, float, float] = (0.0, 1.0, 1.0)
-    """(angle_deg, scale_x, scale_y) warp of the query that gave an accepted pose
-    ((0, 1, 1): none; see ``LocalizerOptions.query_warps``; with a measured gravity
-    the turns start from the upright one, :func:`upright_turn_deg`). Keypoints are
-    in the given image."""
+    """(angle_deg, scale_x, scale_y) warp of the query that gave this pose, or this
+    hypothesis when PnP ran ((0, 1, 1): none; see ``LocalizerOptions.query_warps``;
+    with a measured gravity the turns start from the upright one,
+    :func:`upright_turn_deg`). Keypoints are in the given image."""
     confidence: float = 0.0
     """Calibrated probability in [0, 1] that the pose is within 5 cm / 5 deg
     (:mod:`splatloc_rt.accept`; fitted on scenes the reported tests never see). Set
@@ -410,6 +410,12 @@ class LocalizeResult:
     quick: bool = False
     """True when the quick first match decided the frame
     (``LocalizerOptions.quick_keypoints``): the full match did not run."""
+    retries: tuple[LocalizeResult, ...] = field(default=(), repr=False)
+    """Each retry of a frame whose first attempt was rejected (the wide retrieval,
+    the warps; ``LocalizerOptions.wide_top_k``, ``query_warps``), in order, accepted
+    or not, without ``inliers``. The confidence model judges every try, so its
+    calibration needs them all (``splatloc-eval`` records them): the rejected tries
+    of turned queries were the wrong poses that a fit on first attempts accepted."""
 
     @property
     def quat_wxyz(self) -> np.ndarray:
@@ -532,6 +538,22 @@ def _added(a: dict[str, float], b: dict[str, float]) -> dict[str, float]:
     return {k: a.get(k, 0.0) + b.get(k, 0.0) for k in {*a, *b}}
 
 
+_HYPOTHESIS_FIELDS = (
+    "num_keypoints",
+    "num_candidates",
+    "num_matches",
+    "num_inliers",
+    "reprojection_error_px",
+    "retrieved",
+    "query_warp",
+    "confidence",
+    "ambiguous",
+    "evidence",
+    "hypothesis_from_world",
+)
+"""What a try found and how it was judged, kept when a later rule rejects it."""
+
+
 def _failed(reason: str, facts: dict, **measured) -> LocalizeResult:
     """A rejected try: what the stages before the failing one counted, and why."""
     return LocalizeResult(False, np.eye(4), reason=reason, **facts, **measured)
@@ -553,17 +575,13 @@ def _judged(
         "ambiguous": verdict.ambiguous,
         "evidence": verdict.evidence,
         "hypothesis_from_world": pnp.cam_from_world if pnp.success else None,
+        "query_warp": warp,
     }
     if verdict.reason:
         return _failed(verdict.reason, facts, **measured)
     degraded = "degraded: lean PnP for the latency budget" if facts["degraded"] else ""
     return LocalizeResult(
-        True,
-        pnp.cam_from_world,
-        reason=degraded,
-        query_warp=warp,
-        **facts,
-        **measured,
+        True, pnp.cam_from_world, reason=degraded, **facts, **measured
     )
 
 
@@ -1055,6 +1073,7 @@ class Localizer:
                 0, (f"retrieval of {o.wide_top_k}", turn, (1.0, 1.0), o.wide_top_k)
             )
         tried: list[str] = []
+        retries: list[LocalizeResult] = []
         accepted: list[tuple[str, LocalizeResult]] = []
         stopped = ""
         for name, angle, scale, top_k in tries:
@@ -1071,9 +1090,15 @@ class Localizer:
             )
             zoom = scale[0] == scale[1] < 1
             if res.success and zoom and not self._zoom_agrees(res, scale[0]):
-                continue
+                res = _failed(
+                    "zoomed out, yet no closer to its inliers than their keyframes",
+                    {},
+                    **{f: getattr(res, f) for f in _HYPOTHESIS_FIELDS},
+                )
+            retries.append(replace(res, inliers=None))
             if res.success:
                 accepted.append((name, res))
+        first = replace(first, retries=tuple(retries))
         if not accepted:  # report the first attempt, say what else ran
             if not (tried or stopped):
                 return first
@@ -1097,7 +1122,7 @@ class Localizer:
                         f"{best.num_inliers} and {other.num_inliers} inliers"
                     ),
                 )
-        return best
+        return replace(best, retries=tuple(retries))
 
     def _zoom_agrees(self, res: LocalizeResult, scale: float) -> bool:
         """A zoomed-out query claims to be closer to its inliers than the
