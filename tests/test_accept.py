@@ -16,6 +16,7 @@ from splatloc_eval.rejection import (
     choose_weights,
     clopper_pearson,
     evaluate_must_reject,
+    every_try,
     fit_weights,
     held_out_counts,
     must_reject_items,
@@ -584,3 +585,19 @@ def test_leaving_a_scene_out_shows_the_wrong_poses_only_it_has(tmp_path, capsys)
     out = capsys.readouterr().out
     assert f"run2: cost {counts[2][0]:g}x; of 70 frames {counts[2][1]} right, " \
         f"{counts[2][2]} wrong accepted" in out  # fmt: skip
+
+
+def test_a_frame_is_counted_once_by_the_try_the_localizer_would_pick():
+    rec = partial(_hypothesis, np.random.default_rng(4))
+    first = rec(True, 0.1)  # rejected: the coverage of a wrong pose
+    wrong = {**rec(False, 0.6), "num_inliers": 150}
+    right = {**rec(True, 0.6), "num_inliers": 120}
+    frame = {**first, "retries": [right, wrong]}
+    assert every_try([frame]) == [frame, right, wrong]
+    opts = LocalizerOptions()
+    w = fit_weights([rec(True, 0.6) for _ in range(50)], [rec(False, 0.1)] * 50)
+    # the passing retry with most inliers wins, wrong here; one frame, one verdict
+    assert wrong_accepts([frame], w, opts) == (0, 1)
+    assert wrong_accepts([{**frame, "retries": [right]}], w, opts) == (1, 0)
+    accepted_first = {**rec(True, 0.6), "retries": [wrong]}  # no retry would run
+    assert wrong_accepts([accepted_first], w, opts) == (1, 0)
