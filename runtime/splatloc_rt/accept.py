@@ -80,7 +80,11 @@ DEFAULT_WEIGHTS: tuple[float, ...] = (
 """Intercept then one weight per :data:`FEATURES` entry, fitted on calibration runs
 of an ALIKED map only (the demo's room map on the room's viewpoint split, another
 room seed 2 and 20 synthetic frames per kind; ``python -m splatloc_eval.rejection
-fit CAL --drop retrieval_agrees``, README "Rejection"). ``retrieval_agrees`` is
+fit CAL --drop retrieval_agrees --cost 1 --free-signs``, README "Rejection": the
+fit of the time, before the sign bounds and the recorded retries; a refit with both
+over four calibration scenes took apartment seed 8's viewpoint split from 183 to
+190 right poses and room seeds 5 and 7 from 7 and 28 wrong ones to 10 and 35, and
+was not shipped). ``retrieval_agrees`` is
 left out: it asks whether the pose sits near a keyframe retrieval returned, a prior
 that the query walks the mapping path, which is what off-path views do not do. On
 the Kinect-depth apartment's viewpoint split every right hypothesis the previous
@@ -95,8 +99,9 @@ EXTRACTOR_WEIGHTS: dict[str, tuple[float, ...]] = {
 :data:`DEFAULT_WEIGHTS`): the same evidence means other things for another network.
 With the ALIKED weights, 36 of the XFeat apartment map's 225 right hypotheses scored
 below 0.5. XFeat's come from the same calibration commands on the demo's XFeat room
-map, wrong hypotheses weighted 20x (``choose_weights``: the smallest cost with no
-wrong accept in its own data; at 1x, 12 far views 5-25 cm off were accepted). On
+map (``--free-signs``), wrong hypotheses weighted 20x (``choose_weights``: the
+smallest cost with no wrong accept in its own data; at 1x, 12 far views 5-25 cm
+off were accepted). On
 the edge configuration: apartment 83.6 -> 92.0 %, room 98.7 -> 97.3 %, no wrong
 pose on either test split or on 725 must-reject queries (README, "Rejection")."""
 
