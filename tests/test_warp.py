@@ -350,3 +350,24 @@ def test_the_upright_turn_brings_gravity_onto_the_image_down():
         back = warp_matrix(640, 480, turn)[:, :2] @ g[:2]
         np.testing.assert_allclose(back, [0.0, 1.0], atol=1e-9)
     assert _wrapped(270.0) == -90.0 and _wrapped(-180.0) == 180.0
+
+
+def test_a_zoomed_pose_farther_than_its_keyframes_is_kept_as_a_rejected_retry(
+    e2e_map, e2e_scene, monkeypatch
+):
+    def attempt(image, cam, prior, gravity, timer, angle=0.0, scale=(1, 1), **kw):
+        if scale == (0.5, 0.5):
+            return LocalizeResult(
+                True, _pose(0.3), num_inliers=80, query_warp=(angle, *scale)
+            )
+        return LocalizeResult(False, np.eye(4), reason="9 inliers < min_inliers 30")
+
+    f = e2e_scene.train[0]
+    with Localizer.from_file(e2e_map) as loc:
+        monkeypatch.setattr(loc, "_attempt", attempt)
+        monkeypatch.setattr(loc, "_zoom_agrees", lambda res, scale: False)
+        res = loc.localize(f.rgb, f.camera)
+    assert not res.success and res.reason.startswith("9 inliers"), res.reason
+    (zoom,) = [r for r in res.retries if r.query_warp[1:] == (0.5, 0.5)]
+    assert not zoom.success and zoom.reason.startswith("zoomed out")
+    assert zoom.num_inliers == 80 and np.array_equal(zoom.cam_from_world, np.eye(4))

@@ -538,22 +538,6 @@ def _added(a: dict[str, float], b: dict[str, float]) -> dict[str, float]:
     return {k: a.get(k, 0.0) + b.get(k, 0.0) for k in {*a, *b}}
 
 
-_HYPOTHESIS_FIELDS = (
-    "num_keypoints",
-    "num_candidates",
-    "num_matches",
-    "num_inliers",
-    "reprojection_error_px",
-    "retrieved",
-    "query_warp",
-    "confidence",
-    "ambiguous",
-    "evidence",
-    "hypothesis_from_world",
-)
-"""What a try found and how it was judged, kept when a later rule rejects it."""
-
-
 def _failed(reason: str, facts: dict, **measured) -> LocalizeResult:
     """A rejected try: what the stages before the failing one counted, and why."""
     return LocalizeResult(False, np.eye(4), reason=reason, **facts, **measured)
@@ -1090,10 +1074,12 @@ class Localizer:
             )
             zoom = scale[0] == scale[1] < 1
             if res.success and zoom and not self._zoom_agrees(res, scale[0]):
-                res = _failed(
-                    "zoomed out, yet no closer to its inliers than their keyframes",
-                    {},
-                    **{f: getattr(res, f) for f in _HYPOTHESIS_FIELDS},
+                res = replace(
+                    res,
+                    success=False,
+                    cam_from_world=np.eye(4),
+                    reason="zoomed out, yet no closer to its inliers than their "
+                    "keyframes",
                 )
             retries.append(replace(res, inliers=None))
             if res.success:
