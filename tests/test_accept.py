@@ -581,6 +581,11 @@ def test_leaving_a_scene_out_shows_the_wrong_poses_only_it_has(tmp_path, capsys)
         (d := tmp_path / f"run{i}").mkdir()
         (d / "frames.jsonl").write_text("".join(json.dumps(r) + "\n" for r in fr))
         dirs.append(str(d))
+    with pytest.raises(SystemExit):
+        rejection_main(["fit", *dirs, str(tmp_path / "typo")])
+    assert (
+        "typo has no frames.jsonl: pass splatloc-eval --out" in capsys.readouterr().err
+    )
     assert rejection_main(["fit", *dirs, "--held-out"]) == 0
     out = capsys.readouterr().out
     assert f"run2: cost {counts[2][0]:g}x; of 70 frames {counts[2][1]} right, " \

@@ -608,6 +608,9 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("png", type=Path)
     g.add_argument("runs", nargs="+", type=Path)
     a = p.parse_args(argv)
+    for r in a.runs:
+        if not (r / "frames.jsonl").is_file():
+            p.error(f"{r} has no frames.jsonl: pass splatloc-eval --out folders")
     from splatloc_rt.localizer import LocalizerOptions
 
     opts = LocalizerOptions()
