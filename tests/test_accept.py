@@ -586,6 +586,9 @@ def test_leaving_a_scene_out_shows_the_wrong_poses_only_it_has(tmp_path, capsys)
     assert (
         "typo has no frames.jsonl: pass splatloc-eval --out" in capsys.readouterr().err
     )
+    with pytest.raises(SystemExit):
+        rejection_main(["fit", *dirs, "--cost", "0"])
+    assert "--cost must be > 0, got 0" in capsys.readouterr().err
     assert rejection_main(["fit", *dirs, "--held-out"]) == 0
     out = capsys.readouterr().out
     assert f"run2: cost {counts[2][0]:g}x; of 70 frames {counts[2][1]} right, " \
