@@ -99,13 +99,8 @@ def evaluate_sequence(
             res = localizer.localize(f.rgb, f.camera, **kw)
         rec = {
             "name": f.name,
-            "success": res.success,
-            "reason": res.reason,
             "num_keypoints": res.num_keypoints,
             "num_candidates": res.num_candidates,
-            "num_matches": res.num_matches,
-            "num_inliers": res.num_inliers,
-            "reprojection_error_px": res.reprojection_error_px,
             "retrieved": list(res.retrieved),
             "used_prior": res.used_prior,
             "tracked": bool(getattr(res, "tracked", False)),
@@ -137,10 +132,17 @@ def evaluate_sequence(
 
 
 def judged_fields(res, T_wc: np.ndarray | None) -> dict:
-    """The acceptance fields of one result: confidence, ambiguous, evidence, and the
-    error of the pose hypothesis (accepted or not; inf without one or without ground
-    truth), so that :mod:`splatloc_eval.rejection` can move the threshold afterwards."""
+    """The acceptance fields of one result: its verdict and the floor's inputs,
+    confidence, ambiguous, evidence, the error of the pose hypothesis (accepted or
+    not; inf without one or without ground truth) and, for a frame that was
+    retried, the same of every retry, so that :mod:`splatloc_eval.rejection` can
+    move the threshold and refit afterwards."""
     out = {
+        "success": bool(res.success),
+        "reason": res.reason,
+        "num_matches": res.num_matches,
+        "num_inliers": res.num_inliers,
+        "reprojection_error_px": res.reprojection_error_px,
         "confidence": float(getattr(res, "confidence", 0.0)),
         "ambiguous": bool(getattr(res, "ambiguous", False)),
         "evidence": dict(getattr(res, "evidence", {}) or {}),
@@ -157,15 +159,7 @@ def judged_fields(res, T_wc: np.ndarray | None) -> dict:
     retries = getattr(res, "retries", ())
     if retries:  # every try the confidence model judged, for its calibration
         out["retries"] = [
-            {
-                "success": bool(r.success),
-                "reason": r.reason,
-                "query_warp": list(r.query_warp),
-                "num_matches": r.num_matches,
-                "num_inliers": r.num_inliers,
-                "reprojection_error_px": r.reprojection_error_px,
-                **judged_fields(r, T_wc),
-            }
+            {"query_warp": list(r.query_warp), **judged_fields(r, T_wc)}
             for r in retries
         ]
     return out

@@ -133,16 +133,7 @@ def evaluate_must_reject(
         T = it.get("device_T_wc")
         kw = {"gravity": imu(T) if T is not None else None} if imu else {}
         res = localizer.localize(it["load"](), it["camera"], **kw)
-        rec = {
-            "name": it["name"],
-            "kind": it["kind"],
-            "success": bool(res.success),
-            "reason": res.reason,
-            "num_matches": res.num_matches,
-            "num_inliers": res.num_inliers,
-            "reprojection_error_px": res.reprojection_error_px,
-            "timings_ms": res.timings_ms,
-        }
+        rec = {"name": it["name"], "kind": it["kind"], "timings_ms": res.timings_ms}
         rec.update(judged_fields(res, it["T_wc"]))
         out.append(rec)
     return out
@@ -430,13 +421,18 @@ monotone=True)``): more inliers, a higher ratio, wider coverage or agreement nev
 lower it; a stronger second pose or larger residuals never raise it."""
 
 
+def _probability(X: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The logistic of ``X @ w`` (clipped, as :func:`confidence_of` does)."""
+    return 1 / (1 + np.exp(-np.clip(X @ w, -50, 50)))
+
+
 def _newton(X, y, sw, pen, free) -> np.ndarray:
     """Weighted, L2-penalised logistic weights over the ``free`` columns (the others
     0), by Newton's method."""
     w = np.zeros(X.shape[1])
     Xf = X[:, free]
     for _ in range(50):
-        p = 1 / (1 + np.exp(-np.clip(X @ w, -50, 50)))
+        p = _probability(X, w)
         g = Xf.T @ (sw * (p - y)) + pen[free] * w[free]
         H = (Xf * (sw * p * (1 - p))[:, None]).T @ Xf + np.diag(pen[free] + 1e-9)
         step = np.linalg.solve(H, g)
@@ -487,7 +483,7 @@ def fit_weights(
         if contrary.min() < -1e-9:
             free[np.argmin(contrary)] = False
         else:
-            p = 1 / (1 + np.exp(-np.clip(X @ w, -50, 50)))
+            p = _probability(X, w)
             gain = np.where(free, 0.0, -sign * (X.T @ (sw * (p - y))))
             if gain.max() <= 1e-6:
                 break

@@ -439,10 +439,11 @@ the first's inliers, make the frame ambiguous. The recall bar, tighter than the
 second-hypothesis test's 0.5 m / 10 deg (:mod:`.accept`): both poses passed every
 rule already, so any disagreement beyond the error users accept is a twin."""
 _ZOOM_SLACK = 4.0 / 3.0
-_LOOKALIKE_ROWS = 256  # rows of the look-alike table computed at a time
 """A pose from a query zoomed out by s must be within (4/3) s of its inliers'
 keyframe distance: at least 1.5x closer for s = 0.5, where the unwarped query's
 own half-resolution level stops reaching."""
+_LOOKALIKE_ROWS = 256
+"""Rows of the look-alike table computed at a time (bounded scratch memory)."""
 
 
 _TUNABLE_SHARE = 0.25
