@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -629,14 +630,20 @@ def main(argv: list[str] | None = None) -> int:
             f"right, {wrong} wrong accepted:\n{w}"
         )
         if a.held_out:
-            print("each run with the weights fitted on the others:")
+            print(
+                "each run with the weights fitted on the others (in brackets the "
+                "floor alone, no confidence, the trivial rule):"
+            )
             counts = held_out_counts(runs, opts, **kw)
-            for r, (fr, _), (c, ok, bad, rbad, n) in zip(
+            floor = replace(opts, min_confidence=0.0)
+            for r, (fr, rj), (c, ok, bad, rbad, n) in zip(
                 a.runs, runs, counts, strict=True
             ):
+                f_ok, f_bad = wrong_accepts(fr, w, floor)
                 print(
                     f"  {r}: cost {c:g}x; of {len(fr)} frames {ok} right, {bad} wrong "
-                    f"accepted; must-reject: {rbad} of {n} accepted wrong"
+                    f"accepted ({f_ok}, {f_bad}); must-reject: {rbad} of {n} accepted "
+                    f"wrong ({wrong_accepts(rj, w, floor)[1]})"
                 )
         return 0
     if a.cmd == "table":
