@@ -532,8 +532,9 @@ def choose_weights(
     monotone: bool = True,
     costs: tuple[float, ...] = NEGATIVE_WEIGHTS,
 ) -> tuple[float, tuple[float, ...]]:
-    """The weights of the first of ``costs`` that accepts no wrong hypothesis of the
-    calibration data itself at ``opts.min_confidence`` (a cost-1 fit of an XFeat map
+    """The weights of the first of ``costs`` that accepts no frame of the calibration
+    data itself wrongly at ``opts.min_confidence`` (:func:`wrong_accepts`; a cost-1
+    fit of an XFeat map
     accepted far views 5-25 cm off); the last if none does; ``drop``, ``monotone``
     as in :func:`fit_weights`. One cost (``fit --cost``) fits at that cost. Returns
     (cost, weights)."""
