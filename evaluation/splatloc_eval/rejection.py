@@ -534,10 +534,9 @@ def choose_weights(
 ) -> tuple[float, tuple[float, ...]]:
     """The weights of the first of ``costs`` that accepts no frame of the calibration
     data itself wrongly at ``opts.min_confidence`` (:func:`wrong_accepts`; a cost-1
-    fit of an XFeat map
-    accepted far views 5-25 cm off); the last if none does; ``drop``, ``monotone``
-    as in :func:`fit_weights`. One cost (``fit --cost``) fits at that cost. Returns
-    (cost, weights)."""
+    fit of an XFeat map accepted far views 5-25 cm off); the last if none does;
+    ``drop``, ``monotone`` as in :func:`fit_weights`. One cost (``fit --cost``)
+    fits at that cost. Returns (cost, weights)."""
     for cost in costs:
         w = fit_weights(pos, neg, negative_weight=cost, drop=drop, monotone=monotone)
         if wrong_accepts(pos + neg, w, opts)[1] == 0:
