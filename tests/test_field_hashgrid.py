@@ -144,9 +144,9 @@ def test_output_is_unit_and_points_outside_the_box_are_clamped():
     torch.testing.assert_close(y[1], y[2])  # clamped to the same box corner
 
 
-def test_onnx_export_matches_torch(tmp_path):
+def test_onnx_export_matches_torch():
     ort = pytest.importorskip("onnxruntime")
-    onnx = pytest.importorskip("onnx")
+    onnx_export = pytest.importorskip("splatloc_export.onnx_export")
     field = DescriptorField(
         np.array([-1.0, 0.0, 0.5]),
         np.array([2.0, 2.0, 1.5]),
@@ -156,22 +156,21 @@ def test_onnx_export_matches_torch(tmp_path):
     with torch.no_grad():  # a trained-looking table, so every level matters
         field.grid.table.uniform_(-1.0, 1.0)
     x = torch.rand(64, 3) * torch.tensor([3.0, 2.0, 1.0]) + field.box_min
-    path = tmp_path / "field.onnx"
-    prog = torch.onnx.export(
+    # the exporter's own path (the map's field decoder goes through it)
+    model = onnx_export.export_module(
         field,
         (x,),
-        dynamo=True,
-        opset_version=18,
-        external_data=False,
+        input_names=["x"],
+        output_names=["descriptor"],
         dynamic_shapes={"x": {0: torch.export.Dim("n", min=1)}},
     )
-    prog.save(str(path))
-    model = onnx.load(str(path))
     ops = {node.op_type for node in model.graph.node}
     assert "BitwiseXor" in ops and "GridSample" not in ops
-    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    sess = ort.InferenceSession(
+        model.SerializeToString(), providers=["CPUExecutionProvider"]
+    )
     q = torch.rand(500, 3) * torch.tensor([3.5, 2.5, 1.5]) + field.box_min - 0.2
-    got = sess.run(None, {sess.get_inputs()[0].name: q.numpy()})[0]
+    got = sess.run(None, {"x": q.numpy()})[0]
     with torch.no_grad():
         np.testing.assert_allclose(got, field(q).numpy(), atol=1e-5)
 
