@@ -94,8 +94,11 @@ inliers 83 and 72, inside the range of right ones), so off by default."""
 
 RIVAL_SEARCH: dict[str, str] = {"xfeat": "candidates"}
 """Default ``LocalizerOptions.rival_search`` per extractor network (the map's
-``model_name``); "map" for the others. XFeat's edge configuration is not measured
-with the look-alike search (its latency budget, its own confidence weights)."""
+``model_name``); "map" for the others. On XFeat maps of room seed 7 and apartment
+seed 8 (viewpoint splits, 512x384 queries) the look-alike search changes no verdict
+(55 / 9 and 95 / 10 right / wrong either way) and takes the accept stage from 6.5
+to 11.5-12.3 ms median, time the edge configuration's 100 ms budget lacks (README,
+"Held-out scenes")."""
 
 RATIO_TEST = {"xfeat": 0.9}
 """Default Lowe ratio per extractor network (the map's ``model_name``); 1.0 (off)
