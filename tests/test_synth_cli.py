@@ -43,5 +43,6 @@ def test_cli_help_names_every_option(capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
     text = capsys.readouterr().out
-    for word in ("--preset", "--seed", "--depth-noise", "--size", "--overlap", "tiny"):
+    words = ("--preset", "--seed", "--depth-noise", "--size", "--overlap", "--roll")
+    for word in (*words, "tiny"):
         assert word in text

@@ -155,3 +155,25 @@ def test_kinect_depth_model_on_a_scene():
     np.testing.assert_array_equal(
         synth.splits["train"][10].rgb, clean.splits["train"][10].rgb
     )
+
+
+def test_rolled_test_views_turn_the_image_about_its_centre():
+    # --roll: the test cameras turn about the optical axis, the image content
+    # counter-clockwise; the training views stay level. fx = fy and the principal
+    # point at the centre, so 180 deg is the image turned over exactly and 90 deg
+    # the centre square turned a quarter (numpy's rot90 is counter-clockwise).
+    level = build("tiny", 1, size=(160, 120), with_coverage=False)
+    over = build("tiny", 1, size=(160, 120), with_coverage=False, roll_deg=180)
+    quarter = build("tiny", 1, size=(160, 120), with_coverage=False, roll_deg=90)
+    a, b, c = (s.splits["test"][3] for s in (level, over, quarter))
+    np.testing.assert_array_equal(np.rot90(a.depth, 2), b.depth)
+    sq = (slice(30, 90), slice(50, 110))
+    np.testing.assert_array_equal(np.rot90(a.depth[sq]), c.depth[sq])
+    assert np.abs(np.rot90(a.rgb, 2).astype(int) - b.rgb).mean() < 8  # sensor noise
+    np.testing.assert_array_equal(
+        level.splits["train"][0].rgb, over.splits["train"][0].rgb
+    )
+    assert over.meta["test_roll_deg"] == 180.0 and level.meta["test_roll_deg"] == 0.0
+    for bad in (181, float("nan"), "90"):
+        with pytest.raises(ValueError, match="roll_deg must be a number in"):
+            build("tiny", 1, size=(160, 120), with_coverage=False, roll_deg=bad)

@@ -84,6 +84,15 @@ def parser() -> argparse.ArgumentParser:
         help="deliberate twins: the first room's furniture and posters are copied "
         "into the other rooms where they fit (presets with several rooms)",
     )
+    p.add_argument(
+        "--roll",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="turn every test view about its optical axis by DEG degrees, the "
+        "image content counter-clockwise (90: a phone held in portrait, frames "
+        "still landscape); the training views stay level",
+    )
     add_common_arguments(p)
     return p
 
@@ -104,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
             test_only=args.test_only,
             progress=not args.quiet,
             twins=args.twins,
+            roll_deg=args.roll,
         )
     except (ValueError, FileExistsError, RuntimeError) as e:
         return fail("splatloc-synth", str(e))

@@ -7,6 +7,7 @@ noise, and frames can be rendered in any order (the Sequence loader is random-ac
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -79,6 +80,16 @@ class _FrameRenderer:
         return rgb, kinect_depth(hits.depth, hits.cos_incidence, shadow, p.kinect, rng)
 
 
+def _roll(deg: float) -> np.ndarray:
+    """(4, 4) camera-frame rotation about the optical axis (OpenCV axes: x right,
+    y down, z forward) that turns the image content ``deg`` counter-clockwise on
+    screen (a point right of the centre goes up for 90)."""
+    a = math.radians(deg)
+    out = np.eye(4)
+    out[:2, :2] = [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]
+    return out
+
+
 def build(
     preset: str | Preset = "room",
     seed: int = 0,
@@ -88,6 +99,7 @@ def build(
     overlap: str | None = None,
     with_coverage: bool = True,
     twins: bool = False,
+    roll_deg: float = 0.0,
 ) -> SynthScene:
     """Draw the scene and both trajectories; frames are rendered later, on access.
 
@@ -97,8 +109,14 @@ def build(
     views, :mod:`.viewpoint`). meta.json records every test frame's coverage and
     viewpoint change (:class:`~.coverage.ViewChange`). ``twins`` copies the first
     room's furniture and posters into the other rooms (``LayoutConfig.twins``).
+    ``roll_deg`` turns every test camera about its optical axis (counter-clockwise
+    in the image, as the runtime's warps turn): 90 is a phone held in portrait,
+    whose sensor still gives landscape frames (the training views stay level).
     """
     preset = get_preset(preset)
+    ok = isinstance(roll_deg, (int, float)) and not isinstance(roll_deg, bool)
+    if not (ok and -180 <= roll_deg <= 180):
+        raise ValueError(f"roll_deg must be a number in [-180, 180], got {roll_deg!r}")
     if twins:
         if preset.layout.rooms < 2:
             raise ValueError(
@@ -136,6 +154,8 @@ def build(
         test_T = make_trajectory(
             scene.plan, test_cfg, _rng(seed, _TEST), overlap=overlap, train=train_T
         )
+    if roll_deg:
+        test_T = test_T @ _roll(roll_deg)
     splits = {}
     for seq, (split, T, lights) in enumerate(
         [("train", train_T, scene.lights), ("test", test_T, test_lights)]
@@ -151,6 +171,7 @@ def build(
         "seed": int(seed),
         "overlap": overlap,
         "twins": preset.layout.twins,
+        "test_roll_deg": float(roll_deg),
         "depth_noise": depth_noise,
         "supersample": preset.supersample,
         "world": "z up, metres; traj_w_c rows are T_wc with OpenCV camera axes",
@@ -177,6 +198,7 @@ def generate(
     test_only: bool = False,
     progress: bool = False,
     twins: bool = False,
+    roll_deg: float = 0.0,
 ) -> dict:
     """Build a scene and write it to ``out`` in the Semantic-NeRF Replica layout plus
     meta.json. Returns a summary: path, frames, size, seconds per frame.
@@ -186,8 +208,9 @@ def generate(
     """
     t0 = time.perf_counter()
     synth = build(
-        preset, seed, depth_noise=depth_noise, size=size, overlap=overlap, twins=twins
-    )
+        preset, seed, depth_noise=depth_noise, size=size, overlap=overlap,
+        twins=twins, roll_deg=roll_deg,
+    )  # fmt: skip
     t1 = time.perf_counter()
     splits = {"test": synth.splits["test"]} if test_only else synth.splits
     path = write_replica(out, splits, meta=synth.meta, progress=progress)
