@@ -14,8 +14,8 @@ from splatloc_rt.localizer import Localizer, LocalizeResult, LocalizerOptions
 from splatloc_rt.warp import BORDER_PX, extract_warped, warp_matrix
 
 ALL_REJECTED = (
-    "(also rejected after retrieval of 20, turn 90 deg, turn -90 deg, turn 45 deg, "
-    "turn -45 deg, zoom x0.5, stretch down x1.41)"
+    "(also rejected after retrieval of 20, turn 45 deg, turn -45 deg, zoom x0.5, "
+    "stretch down x1.41)"
 )
 
 
@@ -190,7 +190,7 @@ def test_failed_retries_are_reported_and_blank_frames_not_retried(e2e_map, e2e_s
         assert len(res.retries) == len(tried) > 1
         assert not any(r.success for r in res.retries)
         turns = [r.query_warp[0] for r in res.retries if r.query_warp[1:] == (1, 1)]
-        assert {90.0, -90.0} <= set(turns), [r.query_warp for r in res.retries]
+        assert {45.0, -45.0} <= set(turns), [r.query_warp for r in res.retries]
         blank = loc.localize(np.zeros_like(noise), cam)
         assert not blank.success and "also rejected" not in blank.reason
         assert blank.retries == ()
@@ -224,11 +224,11 @@ def _pose(x):
     "tries, want",
     [
         # two turns accept poses 37 cm apart with comparable support: ambiguous
-        ({-90.0: (213, 0.37), -45.0: (352, 0.0)}, "ambiguous"),
+        ({45.0: (213, 0.37), -45.0: (352, 0.0)}, "ambiguous"),
         # the rival has under half the support: the best pose stands
-        ({-90.0: (150, 0.37), -45.0: (352, 0.0)}, -45.0),
+        ({45.0: (150, 0.37), -45.0: (352, 0.0)}, -45.0),
         # two turns agree on the pose: the one with more inliers
-        ({90.0: (300, 0.01), 45.0: (200, 0.0)}, 90.0),
+        ({-45.0: (300, 0.01), 45.0: (200, 0.0)}, -45.0),
         ({}, ALL_REJECTED),
     ],
 )

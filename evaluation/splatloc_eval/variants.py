@@ -200,8 +200,8 @@ BENCH_ROWS = ("ours, XFeat edge",)
 VIEWPOINT_ROWS = ("SplatLoc-rt (ours)", "ours, no close-ups", "ours, no novel views")
 """Rows also evaluated on the viewpoint split (beside the SIFT baseline)."""
 VIEWPOINT_ABLATIONS = {
-    "ours, no stretch": ("query_warps=90:1,-90:1,45:1,-45:1,0:0.5",),
-    "ours, no zoom": ("query_warps=90:1,-90:1,45:1,-45:1",),
+    "ours, no stretch": ("query_warps=45:1,-45:1,0:0.5",),
+    "ours, no zoom": ("query_warps=45:1,-45:1",),
     "ours, no warps": ("query_warps=",),
 }
 """The main map on the viewpoint split with these LocalizerOptions (NAME=VALUE)."""

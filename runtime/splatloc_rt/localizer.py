@@ -187,8 +187,6 @@ class LocalizerOptions:
     max_reprojection_error_px: float = AcceptConfig.max_reprojection_error_px
     """Largest mean inlier reprojection error to accept a pose."""
     query_warps: tuple[tuple[float, ...], ...] = (
-        (90.0, 1.0, 1.0),
-        (-90.0, 1.0, 1.0),
         (45.0, 1.0, 1.0),
         (-45.0, 1.0, 1.0),
         (0.0, 0.5, 0.5),
@@ -206,9 +204,16 @@ class LocalizerOptions:
     more steeply than the mapping saw it is foreshortened down the image (the
     stretch x sqrt 2 down: ASIFT's tilt simulation along one axis; the same
     across, ``(0, STRETCH, 1)``, adds right poses and near misses alike, so it is
-    not a default). On the room's viewpoint split the turns take 5cm/5deg from
+    not a default). On the room's viewpoint split the turns took 5cm/5deg from
     60.7 to 66.0 % and the zoom to 74.0 % (test split 98.0 to 99.3 %), 0 wrong
     poses (demo report; README, "Decisions"); the stretch: README, "Decisions".
+    No quarter turns (90, 1) by default: a phone held in portrait is turned
+    upright by its ``gravity`` (rolled test views, ``splatloc-synth --roll 90``:
+    100 % of the room's test path, 188 ms median, with gravity and with or
+    without them), while without gravity they cost 8 wrong poses on room seed 7's
+    viewpoint split (28 -> 20, right 107 -> 109; three other splits unchanged
+    frame for frame). Without gravity, portrait queries need them back: 22 % of
+    that path without, 100 % with, at 1.5 s a frame (README, "Decisions").
     Each warp costs one extraction, paid only by frames the first attempt rejects
     (with a measured gravity, the first attempt is already turned upright); flat
     (blank) frames are not retried, nor video frames localized from a prior; with
