@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from splatloc_rt.localizer import LocalizerOptions
+
 
 @dataclasses.dataclass(frozen=True)
 class Variant:
@@ -199,9 +201,19 @@ BENCH_ROWS = ("ours, XFeat edge",)
 """Rows benchmarked beside the main map (``splatloc-bench --sift``)."""
 VIEWPOINT_ROWS = ("SplatLoc-rt (ours)", "ours, no close-ups", "ours, no novel views")
 """Rows also evaluated on the viewpoint split (beside the SIFT baseline)."""
+
+
+def _default_warps_but(drop) -> str:
+    """``query_warps=...`` (splatloc-eval --option) of the Localizer's default warps
+    without those ``drop(angle, scale_x, scale_y)`` names: the ablations follow the
+    default when it changes."""
+    kept = [w for w in LocalizerOptions().query_warps if not drop(*w)]
+    return "query_warps=" + ",".join(":".join(map(str, w)) for w in kept)
+
+
 VIEWPOINT_ABLATIONS = {
-    "ours, no stretch": ("query_warps=45:1,-45:1,0:0.5",),
-    "ours, no zoom": ("query_warps=45:1,-45:1",),
+    "ours, no stretch": (_default_warps_but(lambda a, sx, sy: sx != sy),),
+    "ours, no zoom": (_default_warps_but(lambda a, sx, sy: (sx, sy) != (1, 1)),),
     "ours, no warps": ("query_warps=",),
 }
 """The main map on the viewpoint split with these LocalizerOptions (NAME=VALUE)."""
